@@ -451,8 +451,6 @@ class ControlLoop:
         self.wall = wall_timer
         self.period_s = 1.0 / options.rate_hz
         self.watchdog_s = config.board.watchdog_s
-        self.link_loss_s = config.board.link_loss_s
-        self._last_good_s = 0.0  # the loop clock's time of the last good exchange
         self.odo_params = OdometryParams.from_config(config, apply_wheel_signs=True)
         self.units = wheel_units(config, "left")
         self.units_right = wheel_units(config, "right")
@@ -674,7 +672,7 @@ class ControlLoop:
         self._state = odometry.start(
             self.path.start_pose(), initial.left_counts, initial.right_counts
         )
-        self._odom_s = self._last_good_s = self.clock.now_s()
+        self._odom_s = self.clock.now_s()
         self._odom_board_us, self._odom_t_s = initial.board_time_us, 0.0
         if self.options.truth_every:
             self._side_truth(None)
@@ -720,16 +718,8 @@ class ControlLoop:
         wall_0, clock_0 = self.wall(), self.clock.now_s()
         try:
             reading = self.board.cycle(command.left_mps, command.right_mps, deadline_s=budget_s)
-        except ExchangeMissed as err:
+        except ExchangeMissed:
             reading = None
-            if self.clock.now_s() - self._last_good_s >= self.link_loss_s:
-                # The board got no command since the last good CYCLE: give up before its
-                # watchdog (board.link_loss_s < board.watchdog_s), whatever else got through.
-                message = (
-                    f"no valid CYCLE exchange for {self.link_loss_s:g} s (board.link_loss_s): "
-                    f"{err}"
-                )
-                raise _Halt(Stop(StopReason.LINK_FAULT, message), LOST, err) from err
         except BoardError as err:
             if err.reading is not None:  # the reading that shows the fault is logged
                 self._log_reading(t_s, command, err.reading)
@@ -737,8 +727,6 @@ class ControlLoop:
         except LINK_ERRORS as err:
             raise _Halt(Stop(StopReason.LINK_FAULT, str(err)), LOST, err) from err
         clock_1 = self.clock.now_s()
-        if reading is not None:
-            self._last_good_s = clock_1
         return _Exchange(reading, clock_0, clock_1, wall_0, self.wall())
 
     def _follow_cycle(self, t_s: float, command: WheelSpeeds, exchange: _Exchange) -> None:

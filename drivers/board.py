@@ -176,6 +176,7 @@ class Board:
         self._link_lost: LinkFault | LinkTimeout | None = None
         self._failing_since_s: float | None = None  # first unanswered attempt since a valid one
         self._unanswered = 0  # attempts unanswered since the last valid exchange
+        self._cycled_s: float | None = None  # the last valid CYCLE exchange (or the first try)
 
     # -- opening and closing ------------------------------------------------------------------
 
@@ -356,12 +357,13 @@ class Board:
             )
         return reply
 
-    def _lost(self, why: str, err: LinkTimeout) -> LinkTimeout:
+    def _lost(self, why: str, err: LinkTimeout | ExchangeMissed) -> LinkTimeout:
         """The link is declared lost: remembered for ``__exit__``; a later request starts a new
         count."""
         self._failing_since_s = None
         self._unanswered = 0
-        lost = LinkTimeout(f"{why}: {err}", attempts=err.attempts)
+        self._cycled_s = None
+        lost = LinkTimeout(f"{why}: {err}", attempts=getattr(err, "attempts", 0))
         self._link_lost = lost
         return lost
 
@@ -484,7 +486,21 @@ class Board:
             self.units.velocity_word(left_mps), self.units_right.velocity_word(right_mps)
         )
         request = CycleRequest(word0, word1)
-        reply: EncodersReply = self._expect(request, EncodersReply, deadline_s)
+        if self._cycled_s is None:
+            self._cycled_s = self.link.now_s()
+        try:
+            reply: EncodersReply = self._expect(request, EncodersReply, deadline_s)
+        except ExchangeMissed as err:
+            # No command has reached the board (as far as the host knows) since the last good
+            # CYCLE: give up before its watchdog (link_loss_s < watchdog_s), whatever else got
+            # through meanwhile.
+            if self.link.now_s() - self._cycled_s >= self.settings.link_loss_s:
+                raise self._lost(
+                    f"no valid CYCLE exchange for {self.settings.link_loss_s:g} s (link_loss_s)",
+                    err,
+                ) from err
+            raise
+        self._cycled_s = self.link.now_s()
         reading = self._reading(reply, CycleReply)
         self.check(reading)
         return reading

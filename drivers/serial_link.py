@@ -156,7 +156,7 @@ class SerialLink(Link):
                 waiting = self.port.in_waiting
                 if not waiting:
                     self._empty_s = before_s
-                data = self.port.read(waiting if waiting else 1)
+                data = self._read(waiting, deadline_s - before_s)
             except (serial.SerialException, OSError) as err:
                 raise self._fault("read", err) from err
             now_s = self._clock()
@@ -173,6 +173,21 @@ class SerialLink(Link):
                 return []
             if self.decoder.stats.crc_errors != damaged and not self.decoder.pending:
                 return []  # damaged, and no frame still coming in behind it
+
+    def _read(self, waiting: int, left_s: float) -> bytes:
+        """What is waiting, else one byte within the port's poll timeout, cut to ``left_s``
+        when that is shorter: a reply deadline is not overrun by a whole poll (a control
+        cycle's exchange that overran its deadline would cost the next cycle too)."""
+        if waiting:
+            return bytes(self.port.read(waiting))
+        poll_s = self.port.timeout
+        if poll_s is None or left_s >= poll_s:
+            return bytes(self.port.read(1))
+        self.port.timeout = max(0.0, left_s)
+        try:
+            return bytes(self.port.read(1))
+        finally:
+            self.port.timeout = poll_s
 
     def _damaged(self) -> int:
         return self.decoder.stats.crc_errors

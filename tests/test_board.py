@@ -412,6 +412,26 @@ def test_a_missed_cycle_is_not_a_lost_link_until_link_loss_s(
     assert not board.link_lost
 
 
+def test_cycles_answered_only_damaged_lose_the_link_after_link_loss_s(
+    board_env: tuple[Board, FakeBoard],
+) -> None:
+    # Every CYCLE is answered RESULT 0x01 (it reached the board damaged): the line is alive, so
+    # the request-level count keeps starting again, but no command has reached the board since
+    # the last good CYCLE, and the board's watchdog would stop the wheels at watchdog_s.
+    board, fake = board_env
+    fake.flags, fake.statuses = 0, [0, 0]
+    board.cycle(0.0, 0.0)
+    fake.bad_crc_replies = 10**6
+    start_s = board.link.now_s()
+    with pytest.raises(LinkTimeout, match=r"no valid CYCLE exchange for 0\.15 s"):
+        while True:
+            with contextlib.suppress(ExchangeMissed):
+                board.cycle(0.0, 0.0, deadline_s=board.link.now_s() + 0.01)
+            assert board.link.now_s() - start_s < FAST.board.link_loss_s + 0.05
+    assert board.link_lost
+    assert FAST.board.link_loss_s <= board.link.now_s() - start_s
+
+
 def test_a_request_without_deadline_rides_through_more_failures_than_retries(
     board_env: tuple[Board, FakeBoard],
 ) -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 import time
 from pathlib import Path
 
@@ -151,6 +152,22 @@ def test_a_lost_reply_costs_its_timeout_in_virtual_time_not_wall_time() -> None:
         assert wall < 1.0  # LockstepLinkClock's 2 s stall guard never had to fire
 
 
+@pytest.mark.parametrize("budget_s", [0.0005, 0.003, 0.009])
+def test_a_request_with_a_deadline_gives_up_at_it_not_a_poll_later(budget_s: float) -> None:
+    # The port polls every 10 ms; a control cycle's exchange that waited out the whole poll
+    # overran its 9 ms budget by up to 10 ms, and the next cycle's slot was lost with it.
+    with LockstepBoard(emulator_settings(Config())).register(f"faults{next(_names)}") as lockstep:
+        url = f"faulty://?drop=1&url=amrsim://{lockstep.name}"
+        link = SerialLink.open(url, clock=LockstepLinkClock(lockstep.clock))
+        with link:
+            assert link.port.timeout == 0.01
+            start_s = link.now_s()
+            with pytest.raises(LinkTimeout):
+                link.request(PingRequest(), deadline_s=start_s + budget_s)
+            assert start_s + budget_s <= link.now_s() <= start_s + budget_s + 1e-4
+            assert link.port.timeout == 0.01  # the poll is back for the next request
+
+
 def test_faults_over_a_real_pty_to_the_emulator() -> None:
     board = RealTimeBoard(emulator_settings(Config()))
     with serving_in_thread(board) as path:
@@ -286,7 +303,7 @@ def test_a_run_that_loses_its_link_logs_the_final_counters_and_the_message(
                     progress=cut,
                 ).run()
     assert result.stop.reason is StopReason.LINK_FAULT
-    assert "no valid exchange for 0.15 s" in result.stop.message
+    assert re.search("no valid (CYCLE )?exchange for 0.15 s", result.stop.message)
     messages = RunLog(file, progress=False).read_all([T.LINK, T.EVENTS])
     links = [m.data for m in messages if m.topic == T.LINK]
     assert len(links) == 1 and links[0]["timeouts"] > 0  # link_every=0: only the final one
