@@ -10,6 +10,7 @@ emulator): ``FrameDecoder``, ``decode_request``, ``reply_frame`` / ``encode_repl
 
 from __future__ import annotations
 
+import binascii
 import dataclasses
 import functools
 import struct
@@ -54,24 +55,13 @@ DEFAULT_FRAME_TIMEOUT_S = 0.02
 # --- CRC-16/CCITT-FALSE (docs/protocol.md, "Integrity check") --------------------------------
 
 
-def _crc_table() -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
-        table.append(crc & 0xFFFF)
-    return tuple(table)
-
-
-_CRC_TABLE = _crc_table()
-
-
 def crc16(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -> int:
-    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, unreflected, xorout 0; check 0x29B1."""
-    for byte in bytes(data):
-        crc = ((crc << 8) & 0xFFFF) ^ _CRC_TABLE[((crc >> 8) ^ byte) & 0xFF]
-    return crc
+    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, unreflected, xorout 0; check 0x29B1.
+
+    The standard library's ``binascii.crc_hqx`` is this CRC (CRC-CCITT, MSB first) with the
+    initial value passed in; ``crc`` continues a running CRC over several pieces.
+    """
+    return binascii.crc_hqx(data, crc)
 
 
 # --- codes (docs/protocol.md, "Addresses", "Board commands", "Replies") ------------------------

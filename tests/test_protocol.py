@@ -88,7 +88,7 @@ def test_crc_of_nothing_is_init() -> None:
 
 
 @given(st.binary(max_size=200))
-def test_crc_table_matches_bitwise_reference(data: bytes) -> None:
+def test_crc_matches_bitwise_reference(data: bytes) -> None:
     assert crc16(data) == crc_bitwise(data)
 
 
