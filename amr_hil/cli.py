@@ -4,6 +4,10 @@ Each command module exposes ``add_arguments(parser)`` and ``main(args) -> int``.
 (``amr_hil.errors.USER_ERRORS``: the application's and the driver's) is printed as one line and
 exits with status 2; a lost link (``LINK_LOST``) before a run's loop took over, e.g. during
 ``configure()``, is one line and status 3, as a link lost mid-run; nothing else is caught here.
+
+Only the module of the command being run is imported (``amr-hil --help`` imports none of them,
+``amr-hil run --help`` only ``amr_hil.commands.run``), and process-wide settings are made here,
+for the commands that need them, before their modules load (``SINGLE_BLAS_THREAD``).
 """
 
 from __future__ import annotations
@@ -13,13 +17,15 @@ import importlib
 import math
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from amr_hil import __version__
-from amr_hil.config import Config, load_config
 from amr_hil.errors import LINK_LOST, USER_ERRORS
-from amr_hil.safety import StopReason
+
+if TYPE_CHECKING:
+    from amr_hil.config import Config
 
 COMMANDS: dict[str, str] = {
     "sim": "kinematic simulation of a path under the controller, no board",
@@ -34,6 +40,14 @@ COMMANDS: dict[str, str] = {
     "sweep": "a campaign of lockstep runs from a spec (grid / random / Latin hypercube); --report",
     "summarize": "the replay summary of many run logs as one table, in parallel",
 }
+
+SINGLE_BLAS_THREAD = frozenset({"run", "check", "emulate"})
+"""Commands that run the emulated board or the loop: OpenBLAS (numpy, scipy) gets one thread
+unless the environment says otherwise. The stack's matrices are 5 x 5 at most, and after each
+BLAS call the idle worker threads spin on the other core, which the emulator and the log writer
+need (``bench/emulator.py`` measured CPU time at twice the wall time for a short lockstep run
+without this). OpenBLAS reads the variable when numpy loads, so it is set before the command's
+module is imported."""
 
 
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:
@@ -61,30 +75,48 @@ def seconds(text: str) -> float:
 
 
 def config_from_args(args: argparse.Namespace) -> Config:
+    from amr_hil.config import load_config
+
     return load_config(args.config, args.overrides)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(commands: Iterable[str] | None = None) -> argparse.ArgumentParser:
+    """The parser; only the subcommands in ``commands`` (default: all) get their arguments,
+    which imports their modules. The others are listed by name and help text only."""
+    wanted = set(COMMANDS) if commands is None else set(commands)
     parser = argparse.ArgumentParser(
         prog="amr-hil", description="Path tracking for a differential-drive robot on LM629 boards."
     )
     parser.add_argument("--version", action="version", version=f"amr-hil {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, help_text in COMMANDS.items():
-        module = importlib.import_module(f"amr_hil.commands.{name}")
         cmd = sub.add_parser(name, help=help_text, description=help_text)
-        add_config_arguments(cmd)
-        module.add_arguments(cmd)
-        cmd.set_defaults(handler=module.main)
+        if name in wanted:
+            module = importlib.import_module(f"amr_hil.commands.{name}")
+            add_config_arguments(cmd)
+            module.add_arguments(cmd)
+            cmd.set_defaults(handler=module.main)
     return parser
 
 
+def command_named(argv: Sequence[str]) -> str | None:
+    """The subcommand ``argv`` names: its first argument that is not an option, if a command."""
+    first = next((arg for arg in argv if not arg.startswith("-")), None)
+    return first if first in COMMANDS else None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = command_named(argv)
+    if command in SINGLE_BLAS_THREAD:
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    parser = build_parser(() if command is None else (command,))
     args = parser.parse_args(argv)
     try:
         return int(args.handler(args))
     except LINK_LOST as err:  # before the run's loop (PING, configure): a link fault, not a user's
+        from amr_hil.safety import StopReason
+
         print(f"amr-hil {args.command}: link to the board lost: {err}", file=sys.stderr)
         return StopReason.LINK_FAULT.exit_status
     except USER_ERRORS as err:

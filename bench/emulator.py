@@ -25,9 +25,13 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import os
 import tempfile
 import time
 from pathlib import Path
+
+# One OpenBLAS thread, as `amr-hil run` and `emulate` set (amr_hil.cli.SINGLE_BLAS_THREAD).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from machine import reference_line
 

@@ -22,9 +22,80 @@ def test_a_reader_that_left_the_pipe_gets_no_traceback(tmp_path: Path) -> None:
     read_end, write_end = os.pipe()
     os.close(read_end)
     try:
-        done = subprocess.run([*AMR_HIL, "replay", str(log), "--json"], cwd=REPO,
-                              stdout=write_end, stderr=subprocess.PIPE, text=True, timeout=120)
+        done = subprocess.run(
+            [*AMR_HIL, "replay", str(log), "--json"],
+            cwd=REPO,
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=120,
+        )
     finally:
         os.close(write_end)
     assert done.returncode == 1
     assert done.stderr == ""
+
+
+def _fresh(code: str) -> str:
+    """Run ``code`` in a fresh interpreter without OPENBLAS_NUM_THREADS; its stdout."""
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    done = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=REPO,
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    return done.stdout.strip()
+
+
+def test_help_imports_no_command_module_and_nothing_numeric() -> None:
+    code = (
+        "import contextlib, sys\n"
+        "from amr_hil.cli import main\n"
+        "with contextlib.suppress(SystemExit), contextlib.redirect_stdout(None):\n"
+        "    main(['--help'])\n"
+        "print(' '.join(sorted(m for m in sys.modules if m.startswith(('amr_hil', 'numpy',"
+        " 'mcap', 'matplotlib')))))\n"
+    )
+    # amr_hil.errors holds the driver's error root too (USER_ERRORS): nothing else is loaded.
+    assert _fresh(code).split() == [
+        "amr_hil",
+        "amr_hil.cli",
+        "amr_hil.errors",
+        "amr_hil_drivers",
+        "amr_hil_drivers.errors",
+    ]
+
+
+def test_a_command_help_imports_that_command_module_only() -> None:
+    code = (
+        "import contextlib, sys\n"
+        "from amr_hil.cli import main\n"
+        "with contextlib.suppress(SystemExit), contextlib.redirect_stdout(None):\n"
+        "    main(['replay', '--help'])\n"
+        "print(' '.join(sorted(m for m in sys.modules if m.startswith('amr_hil.commands.'))))\n"
+    )
+    assert _fresh(code).split() == ["amr_hil.commands.replay"]
+
+
+def test_importing_amr_hil_leaves_the_environment_alone() -> None:
+    code = (
+        "import os, amr_hil.loop, amr_hil.replay.figures\n"
+        "print(os.environ.get('OPENBLAS_NUM_THREADS'))"
+    )
+    assert _fresh(code) == "None"
+
+
+def test_commands_on_the_emulated_board_get_one_blas_thread() -> None:
+    code = (
+        "import contextlib, os\n"
+        "from amr_hil.cli import main\n"
+        "with contextlib.suppress(SystemExit), contextlib.redirect_stdout(None):\n"
+        "    main(['{}', '--help'])\n"
+        "print(os.environ.get('OPENBLAS_NUM_THREADS'))\n"
+    )
+    assert _fresh(code.format("emulate")) == "1"
+    assert _fresh(code.format("replay")) == "None"
