@@ -28,7 +28,8 @@ the controller and the stop request. One cycle, at each absolute deadline of ``l
    /loop/timing; /truth every ``truth_every`` cycles (a second round trip, made after the
    command was computed so it never delays the control path; 0 = never, e.g. on a real board);
    /link every ``link_every`` cycles; /events for start (with the initial encoder counts, as
-   /wheels/encoder logs them), motion_reached, stopping, fault, end.
+   /wheels/encoder logs them), motion_reached, stopping, fault, end; /path (the motions) once at
+   the start. Every message is built by its topic's builder in ``amr_hil.log.topics``.
    /truth is the emulator's pose relative to its pose at the start, placed at the path's start
    pose, so /odom and /truth share the ``world`` frame.
 
@@ -48,7 +49,10 @@ board's watchdog stops the wheels within the time and distance ``config.watchdog
 states. Every ending goes through ``ControlLoop._halt`` (as ros2_control's ``halt()``); the
 stopping state is one ``Stopping`` object.
 
-Timing. The run clock starts at the first deadline. /loop/timing carries the values measured on
+Timing. The run clock starts at the first deadline. Log times are Unix ns: the wall time
+(``unix_ns``, ``time.time_ns``) of that first deadline plus the run clock, given to the log once
+(``set_time_origin``); on the virtual clock that is the wall time at the start plus virtual time,
+so two lockstep runs differ only by that offset. /loop/timing carries the values measured on
 the loop's clock (on the virtual clock: compute time 0, round trip = modelled wire time, so
 lockstep logs are deterministic); the end-of-run summary reports the period jitter
 |period - nominal| on the loop's clock and the host's wall time (``time.perf_counter``) for
@@ -158,6 +162,9 @@ class Controller(Protocol):
 
 
 class LogSink(Protocol):
+    """``amr_hil.log.RunLogWriter``: the run's wall-clock start once, then the records."""
+
+    def set_time_origin(self, start_unix_ns: int) -> None: ...
     def write(self, topic: str, log_time_ns: int, message: Mapping[str, Any]) -> None: ...
 
 
@@ -359,7 +366,7 @@ def _ns(t_s: float) -> int:
 
 def _link_message(t_s: float, stats: Any, with_rtt: bool) -> dict[str, Any]:
     """/link: the link's integer counters; round-trip times (wall clock) only if ``with_rtt``."""
-    out: dict[str, Any] = {"t": t_s}
+    out: dict[str, int | float] = {}
     is_record = dataclasses.is_dataclass(stats) and not isinstance(stats, type)
     names = [f.name for f in dataclasses.fields(stats)] if is_record else []
     for name in names:  # flat counters: no deep copy (dataclasses.asdict) needed
@@ -368,7 +375,7 @@ def _link_message(t_s: float, stats: Any, with_rtt: bool) -> dict[str, Any]:
         rtt = with_rtt and name.startswith("rtt_") and isinstance(value, float)
         if counter or rtt:
             out[name] = value
-    return out
+    return topics.link(t_s, out)
 
 
 @dataclass
@@ -439,6 +446,7 @@ class ControlLoop:
         stop_request: StopRequest | None = None,
         progress: Callable[[Progress], None] | None = None,
         wall_timer: Callable[[], float] = time.perf_counter,
+        unix_ns: Callable[[], int] = time.time_ns,
     ) -> None:
         self.board = board
         self.controller = controller
@@ -449,6 +457,8 @@ class ControlLoop:
         self.stop_request = stop_request if stop_request is not None else StopRequest()
         self.progress = progress
         self.wall = wall_timer
+        self.unix_ns = unix_ns
+        self._origin_ns = 0  # Unix time of run time 0: log times are this plus the run clock
         self.period_s = 1.0 / options.rate_hz
         self.watchdog_s = config.board.watchdog_s
         self.odo_params = OdometryParams.from_config(config, apply_wheel_signs=True)
@@ -490,12 +500,27 @@ class ControlLoop:
         if self._log_error is not None:
             return
         try:
-            self.log.write(topic, _ns(t_s), message)
+            self.log.write(topic, self._log_ns(t_s), message)
         except Exception as err:
             self._log_error = err
 
+    def _log_ns(self, t_s: float) -> int:
+        """The log time of run time ``t_s``: Unix ns."""
+        return self._origin_ns + _ns(t_s)
+
     def _event(self, t_s: float, event: str, **fields: Any) -> None:
-        self._write(topics.EVENTS, t_s, {"t": t_s, "event": event, **fields})
+        self._write(topics.EVENTS, t_s, topics.event(t_s, event, **fields))
+
+    def _start_log(self, t0_s: float) -> None:
+        """The run's wall-clock start (run time 0 is ``t0_s`` on the loop's clock) to the log,
+        then the path's motions (/path)."""
+        self._origin_ns = self.unix_ns() + _ns(t0_s - self.clock.now_s())
+        try:
+            self.log.set_time_origin(self._origin_ns)
+        except Exception as err:
+            self._log_error = err
+        motions = [(m.x_m, m.y_m, m.theta_rad) for m in self.path.motions]
+        self._write(topics.PATH, 0.0, topics.path_poses(self._log_ns(0.0), motions))
 
     def _read_truth(self, deadline_s: float | None = None) -> None:
         """Ground truth in the path's frame: the emulator's pose relative to its pose at start,
@@ -509,9 +534,8 @@ class ControlLoop:
         pose = compose(self.path.start_pose(), relative(self._truth_origin, raw))
         self._last_truth = pose
         t_s = self._sample_time(reading.board_time_us)
-        self._write(
-            topics.TRUTH, t_s, topics.pose_in_frame(_ns(t_s), pose.x_m, pose.y_m, pose.theta_rad)
-        )
+        message = topics.pose_in_frame(self._log_ns(t_s), pose.x_m, pose.y_m, pose.theta_rad)
+        self._write(topics.TRUTH, t_s, message)
 
     def _sample_time(self, board_time_us: int) -> float:
         """The run time of a board sample: the run time of the last encoder reading plus the
@@ -519,21 +543,9 @@ class ControlLoop:
         return self._odom_t_s + wrap_i32(board_time_us - self._odom_board_us) * 1e-6
 
     def _log_reading(self, t_s: float, command: WheelSpeeds, reading: Reading) -> None:
-        word0, word1 = self.wheel_map.to_axes(
-            self.units.velocity_word(command.left_mps),
-            self.units_right.velocity_word(command.right_mps),
-        )
-        self._write(
-            topics.WHEELS_COMMAND,
-            t_s,
-            {
-                "t": t_s,
-                "v_left_mps": command.left_mps,
-                "v_right_mps": command.right_mps,
-                "axis0_velocity_word": word0,
-                "axis1_velocity_word": word1,
-            },
-        )
+        words = (self.units, self.units_right, self.wheel_map)
+        message = topics.wheels_command(t_s, command.left_mps, command.right_mps, words)
+        self._write(topics.WHEELS_COMMAND, t_s, message)
         self._log_encoder(t_s, reading)
 
     def _encoder_jump(self, reading: Reading) -> str | None:
@@ -576,35 +588,23 @@ class ControlLoop:
     def _log_encoder(self, t_s: float, reading: Reading) -> None:
         """/wheels/encoder (counts with the wheel signs applied: forward positive) and status."""
         left, right = self._forward_counts(reading)
-        self._write(
-            topics.WHEELS_ENCODER,
-            t_s,
-            {
-                "t": t_s,
-                "left_counts": left,
-                "right_counts": right,
-                "board_time_us": reading.board_time_us,
-            },
-        )
+        message = topics.wheels_encoder(t_s, left, right, reading.board_time_us)
+        self._write(topics.WHEELS_ENCODER, t_s, message)
         self._log_status(t_s, reading)
 
     def _log_status(self, t_s: float, reading: Reading) -> None:
-        self._write(
-            topics.BOARD_STATUS,
+        message = topics.board_status(
             t_s,
-            {
-                "t": t_s,
-                "left_status": reading.left_status,
-                "right_status": reading.right_status,
-                "board_flags": reading.board_flags,
-                "flags": status_names(reading),
-            },
+            reading.left_status,
+            reading.right_status,
+            reading.board_flags,
+            status_names(reading),
         )
+        self._write(topics.BOARD_STATUS, t_s, message)
 
     def _log_odom(self, t_s: float, pose: Pose2D) -> None:
-        self._write(
-            topics.ODOM, t_s, topics.pose_in_frame(_ns(t_s), pose.x_m, pose.y_m, pose.theta_rad)
-        )
+        message = topics.pose_in_frame(self._log_ns(t_s), pose.x_m, pose.y_m, pose.theta_rad)
+        self._write(topics.ODOM, t_s, message)
 
     def _log_timing(
         self,
@@ -615,17 +615,10 @@ class ControlLoop:
         overran: bool,
         missed: bool,
     ) -> None:
-        message: dict[str, Any] = {
-            "t": self._t_s,
-            "period_s": period_s,
-            "compute_s": compute_s,
-            "round_trip_s": round_trip_s,
-            "deadline_miss": overran,
-            "cycle": self._cycle,
-            "skipped_slots": tick.missed,
-        }
-        if missed:
-            message["missed"] = True  # no valid reply this cycle (clean cycles omit it)
+        message = topics.loop_timing(
+            self._t_s, period_s, compute_s, round_trip_s, overran, self._cycle, tick.missed,
+            missed=missed,
+        )
         self._write(topics.LOOP_TIMING, self._t_s, message)
 
     # -- the run --------------------------------------------------------------------------
@@ -653,6 +646,7 @@ class ControlLoop:
     def _run(self) -> LoopResult:
         self._ticker = Ticker(self.clock, self.period_s)
         self._t0_s = self._ticker.t0_s
+        self._start_log(self._t0_s)
         try:
             self._start()
             while True:

@@ -1,9 +1,9 @@
 """Kinematic simulation: the ideal robot of eq. (3) under ``MotionController``, no board.
 
 The controller runs at ``loop.rate_hz``; between steps its (v, omega) are held (zero-order hold)
-and the pose advances by the exact arc of ``integrate_arc``. Time starts at 0 s. A writer with
-``write(topic, log_time_ns, message)`` (e.g. amr_hil.log.RunLogWriter) may be passed in; the
-simulation itself does no I/O. Log time is the simulated clock in ns.
+and the pose advances by the exact arc of ``integrate_arc``. Time starts at 0 s. A writer (e.g.
+amr_hil.log.RunLogWriter) may be passed in; the simulation itself does no I/O. Log times are
+``start_unix_ns`` (the caller's wall clock at the start; 0 by default) plus the simulated clock.
 """
 
 from __future__ import annotations
@@ -17,12 +17,12 @@ from amr_hil.control import MotionController
 from amr_hil.errors import AmrHilError
 from amr_hil.kinematics import Pose2D, integrate_arc, wrap_angle
 from amr_hil.log import topics
-from amr_hil.log.topics import pose_in_frame
 from amr_hil.path import Path
 from amr_hil.tracker import ControllerRecord
 
 
 class LogSink(Protocol):
+    def set_time_origin(self, start_unix_ns: int) -> None: ...
     def write(self, topic: str, log_time_ns: int, message: dict[str, Any]) -> None: ...
 
 
@@ -56,13 +56,14 @@ def simulate(
     duration_s: float,
     writer: LogSink | None = None,
     keep_records: bool = False,
+    start_unix_ns: int = 0,
 ) -> SimResult:
     """Run until the last motion is reached and the wheels have ramped to zero, or ``duration_s``
     of simulated time has passed.
 
-    With a ``writer``, every step logs /truth (the pose the controller saw) and /controller, and
-    /events gets 'start', one 'motion_reached' per motion and 'end' (reason 'path_complete' or
-    'duration').
+    With a ``writer``, every step logs /truth (the pose the controller saw) and /controller,
+    /path has the motions, and /events gets 'start', one 'motion_reached' per motion and 'end'
+    (reason 'path_complete' or 'duration').
     """
     if not (duration_s > 0.0 and math.isfinite(duration_s)):
         raise AmrHilError(f"sim: duration must be a finite time > 0 s, got {duration_s!r}")
@@ -93,19 +94,21 @@ def simulate(
         if keep_records:
             records.append(rec)
         if writer is not None:
-            t_ns = round(t * 1e9)
+            t_ns = start_unix_ns + round(t * 1e9)
             if k == 0:
-                writer.write(topics.EVENTS, t_ns, {"t": t, "event": "start"})
-            writer.write(
-                topics.TRUTH, t_ns, pose_in_frame(t_ns, pose.x_m, pose.y_m, pose.theta_rad)
-            )
+                writer.set_time_origin(start_unix_ns)
+                motions = [(m.x_m, m.y_m, m.theta_rad) for m in path.motions]
+                writer.write(topics.PATH, t_ns, topics.path_poses(t_ns, motions))
+                writer.write(topics.EVENTS, t_ns, topics.event(t, "start"))
+            truth = topics.pose_in_frame(t_ns, pose.x_m, pose.y_m, pose.theta_rad)
+            writer.write(topics.TRUTH, t_ns, truth)
             writer.write(topics.CONTROLLER, t_ns, rec.to_message())
             for r in reached[n_reached:]:
-                event = {"t": t, "event": "motion_reached", "target": r.index, "a": r.a_m}
+                event = topics.event(t, "motion_reached", target=r.index, a=r.a_m)
                 writer.write(topics.EVENTS, t_ns, event)
             if out.stopped or k == n_max:
                 reason = "path_complete" if done else "duration"
-                writer.write(topics.EVENTS, t_ns, {"t": t, "event": "end", "reason": reason})
+                writer.write(topics.EVENTS, t_ns, topics.event(t, "end", reason=reason))
         if out.stopped:
             break
         peak_v = max(peak_v, abs(out.v_mps))

@@ -136,12 +136,19 @@ class Recorder:
 
 
 class MemoryLog:
+    """The records of three topics, by run time [ns] (log time less the run's start)."""
+
     def __init__(self) -> None:
         self.by_topic: dict[str, list[tuple[int, dict[str, Any]]]] = {}
+        self.origin_ns = 0
+
+    def set_time_origin(self, start_unix_ns: int) -> None:
+        self.origin_ns = start_unix_ns
 
     def write(self, topic: str, log_time_ns: int, message: Any) -> None:
         if topic in (topics.TRUTH, topics.WHEELS_COMMAND, topics.WHEELS_ENCODER):
-            self.by_topic.setdefault(topic, []).append((log_time_ns, dict(message)))
+            run_ns = log_time_ns - self.origin_ns
+            self.by_topic.setdefault(topic, []).append((run_ns, dict(message)))
 
 
 @dataclasses.dataclass

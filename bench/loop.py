@@ -66,6 +66,9 @@ RATES_PTY = (100, 200, 300, 500, 700, 1000, 1500, 2000)
 
 
 class NullSink:
+    def set_time_origin(self, start_unix_ns: int) -> None:
+        """Drop it."""
+
     def write(self, topic: str, log_time_ns: int, message: Any) -> None:
         """Drop the record."""
 

@@ -18,6 +18,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from helpers import problems
 from helpers.processes import tagged_emulators
 
 from amr_hil.config import load_config, watchdog_stop_bound
@@ -149,11 +150,11 @@ def test_sigkill_of_the_host_leaves_a_readable_log_up_to_the_last_second(
     assert log.report is not None and not log.report.complete
     timing = [m for m in messages if m.topic == T.LOOP_TIMING]
     # Killed about 3 s after the log opened; chunks are flushed every log.flush_period_s = 1 s.
-    last_s = timing[-1].log_time_ns * 1e-9
+    last_s = timing[-1].run_time_ns * 1e-9
     assert last_s >= 3.0 - CONFIG.log.flush_period_s - 0.6, last_s
     # Every recovered message decodes and fits its schema; the cycles are contiguous.
     for m in messages:
-        assert not T.validate(m.topic, m.data), (m.topic, m.data)
+        assert not problems(m.topic, m.data), (m.topic, m.data)
     cycles = [m.data["cycle"] for m in timing]
     assert cycles == list(range(len(cycles)))
     assert any(m.data["v_left_mps"] > 0.3 for m in messages if m.topic == T.WHEELS_COMMAND)

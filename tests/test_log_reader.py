@@ -139,15 +139,15 @@ def test_missing_file_and_directory(tmp_path: Path) -> None:
 
 
 def test_unknown_schema_version_says_so(tmp_path: Path) -> None:
-    file = tmp_path / "v2.mcap"
+    file = tmp_path / "v3.mcap"
     with file.open("wb") as fh:
         w = Writer(fh)
         w.start()
         sid = w.register_schema("amr_hil.Controller", "jsonschema", b"{}")
-        cid = w.register_channel("/controller", "json", sid, {"amr_hil_schema_version": "2"})
+        cid = w.register_channel("/controller", "json", sid, {"amr_hil_schema_version": "3"})
         w.add_message(cid, 0, b"{}", 0)
         w.finish()
-    with pytest.raises(LogError, match=r"unknown schema version.*'2'"):
+    with pytest.raises(LogError, match=r"unknown schema version.*'3'"):
         RunLog(file).read_all()
     foreign = tmp_path / "foreign.mcap"
     with foreign.open("wb") as fh:

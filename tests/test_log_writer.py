@@ -16,7 +16,12 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from helpers import problems
 from mcap.reader import NonSeekingReader, make_reader
+from mcap_protobuf.decoder import DecoderFactory
+from mcap_protobuf.schema import build_file_descriptor_set
 
 from amr_hil.config import Config
 from amr_hil.log import LogError, RunLogWriter, pose_from_message, pose_in_frame, topics
@@ -49,67 +54,117 @@ def make_writer(file: Path, **kw: Any) -> RunLogWriter:
     return RunLogWriter(file, config=Config(), path=FakePath(), versions={"board": "emu-1.0"}, **kw)
 
 
+START_NS = 1_750_000_000_123_456_789
+"""A Unix time [ns] for run-clock 0 (2025-06-15)."""
+
+
 @pytest.mark.parametrize("threaded", [True, False])
 def test_round_trip_schemas_channels_metadata_counts(tmp_path: Path, threaded: bool) -> None:
     file = tmp_path / "run.mcap"
     with make_writer(file, threaded=threaded, queue_size=1000, flush_period_s=0.05) as log:
+        log.set_time_origin(START_NS)
         for k in range(100):
-            t_ns = k * 10_000_000
+            t_ns = START_NS + k * 10_000_000
             log.write(topics.TRUTH, t_ns, pose_in_frame(t_ns, 0.01 * k, -0.02 * k, 0.03 * k))
-            log.write(topics.CONTROLLER, t_ns, controller_msg(t_ns * 1e-9, k))
-        log.write(topics.EVENTS, 990_000_000, {"t": 0.99, "event": "end", "reason": "test"})
+            log.write(topics.CONTROLLER, t_ns, controller_msg(k * 0.01, k))
+        log.write(topics.EVENTS, START_NS + 990_000_000, topics.event(0.99, "end", reason="test"))
     assert log.dropped == 0
     with file.open("rb") as fh:
-        reader = make_reader(fh)
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
         summary = reader.get_summary()
         assert summary is not None
         schemas = {s.name: s for s in summary.schemas.values()}
-        assert set(schemas) == {"foxglove.PoseInFrame", "amr_hil.Controller", "amr_hil.Event"}
-        for schema in schemas.values():
-            assert schema.encoding == "jsonschema"
-            body = json.loads(schema.data)
-            assert body["type"] == "object" and body["required"]
-        assert json.loads(schemas["amr_hil.Controller"].data)["$id"] == "amr_hil.Controller/v1"
+        assert set(schemas) == {"foxglove.PoseInFrame", "amr_hil.Controller", "foxglove.Log"}
+        # The protobuf schemas are Foxglove's own descriptors (foxglove-schemas-protobuf).
+        for name, cls in (("foxglove.PoseInFrame", PoseInFrame), ("foxglove.Log", Log)):
+            assert schemas[name].encoding == "protobuf"
+            assert schemas[name].data == build_file_descriptor_set(cls).SerializeToString()
+        controller_schema = json.loads(schemas["amr_hil.Controller"].data)
+        assert schemas["amr_hil.Controller"].encoding == "jsonschema"
+        assert controller_schema["$id"] == "amr_hil.Controller/v2"
         channels = {c.topic: c for c in summary.channels.values()}
         assert set(channels) == {"/truth", "/controller", "/events"}
+        assert {t: c.message_encoding for t, c in channels.items()} == {
+            "/truth": "protobuf", "/controller": "json", "/events": "protobuf"}  # fmt: skip
         for channel in channels.values():
-            assert channel.message_encoding == "json"
-            assert channel.metadata == {"amr_hil_schema_version": "1"}
+            assert channel.metadata == {"amr_hil_schema_version": "2"}
         counts = {channels_by_id.topic: n for channels_by_id, n in (
             (summary.channels[cid], n)
             for cid, n in summary.statistics.channel_message_counts.items()
         )}  # fmt: skip
         # 100 poses, 100 controller steps, one 'end' and the writer's closing 'log_closed'.
         assert counts == {"/truth": 100, "/controller": 100, "/events": 2}
+        assert summary.statistics.message_start_time == START_NS
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
-        assert set(meta) == {"config", "path", "versions", "log_stats"}
+        assert set(meta) == {"config", "path", "versions", "clock", "log_stats"}
+        assert meta["clock"] == {"start_unix_ns": str(START_NS)}
         assert json.loads(meta["config"]["json"]) == Config().to_dict()
         assert json.loads(meta["config"]["controller"])["gamma"] == 1.35
         assert json.loads(meta["path"]["json"]) == FakePath().to_dict()
         assert meta["versions"]["board"] == "emu-1.0"
-        assert meta["versions"]["amr_hil_schema_version"] == "1"
+        assert meta["versions"]["amr_hil_schema_version"] == "2"
         assert meta["log_stats"] == {"dropped": "0", "messages": "201"}
         ctrl = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/controller"])]
+        decoded = {
+            topic: [(m.log_time, d) for _, _, m, d in reader.iter_decoded_messages(topics=[topic])]
+            for topic in ("/truth", "/events")
+        }
     assert ctrl[37] == controller_msg(0.37, 37)  # floats survive the JSON round trip exactly
-    truth = [json.loads(m.data) for _, _, m in make_reader(file.open("rb")).iter_messages(
-        topics=["/truth"])]  # fmt: skip
-    assert truth[0]["frame_id"] == "world"
-    x, y, theta = pose_from_message(truth[50])
-    assert (x, y) == (0.5, -1.0) and theta == pytest.approx(1.5, abs=1e-12)
+    t_ns, truth = decoded["/truth"][50]
+    assert truth.frame_id == "world" and truth.timestamp.ToNanoseconds() == t_ns
+    assert t_ns == START_NS + 500_000_000
+    assert (truth.pose.position.x, truth.pose.position.y) == (0.5, -1.0)
+    q = truth.pose.orientation
+    assert 2 * math.atan2(q.z, q.w) == pytest.approx(1.5, abs=1e-12) and q.x == q.y == 0.0
+    (end_ns, end), (closed_ns, closed) = decoded["/events"]
+    assert (end.message, end.level, end.name) == ('end t=0.99 reason="test"', Log.WARNING,
+                                                  "amr_hil")  # fmt: skip
+    assert end.timestamp.ToNanoseconds() == end_ns == START_NS + 990_000_000
+    # The closing record's t is the last log time on the run clock, (t_ns - start) * 1e-9.
+    assert closed.message == f"log_closed t={990_000_000 * 1e-9!r} dropped=0 messages=201"
+    assert closed_ns == end_ns and closed.level == Log.INFO
+    back = RunLog(file).read_all()
+    assert [m.run_time_ns for m in back[:4]] == [0, 0, 10_000_000, 10_000_000]
+    assert back[-2].data == topics.event(0.99, "end", reason="test")
 
 
 def test_messages_match_their_schemas() -> None:
-    assert topics.validate(topics.TRUTH, pose_in_frame(1_500_000_000, 1.0, 2.0, 3.0)) == []
-    assert topics.validate(topics.CONTROLLER, controller_msg(0.0, 1)) == []
+    assert problems(topics.TRUTH, pose_in_frame(1_500_000_000, 1.0, 2.0, 3.0)) == []
+    assert problems(topics.CONTROLLER, controller_msg(0.0, 1)) == []
     bad = controller_msg(0.0, 1)
     del bad["alpha"]
     bad["target"] = 1.5
-    problems = topics.validate(topics.CONTROLLER, bad)
-    assert any("alpha" in p for p in problems) and any("target" in p for p in problems)
-    assert topics.validate("/nope", {}) == ["unknown topic '/nope'"]
+    found = problems(topics.CONTROLLER, bad)
+    assert any("'alpha' is a required property" in p for p in found)
+    assert any("target: 1.5 is not of type 'integer'" in p for p in found)
+    assert problems("/nope", {}) == ["unknown topic '/nope'"]
     msg = pose_in_frame(2_000_000_001, 0.0, 0.0, -3.0)
     assert msg["timestamp"] == {"sec": 2, "nsec": 1}
     assert pose_from_message(msg)[2] == pytest.approx(-3.0, abs=1e-12)
+    assert problems(topics.EVENTS, topics.event(1.0, "motion_reached", target=2, a=0.01)) == []
+    assert problems(topics.EVENTS, {"t": 1.0, "event": "nap"})  # not an event kind
+    with pytest.raises(ValueError, match="unknown event 'nap'"):
+        topics.event(1.0, "nap")
+
+
+def test_event_text_round_trips_every_field() -> None:
+    """/events as foxglove.Log keeps its fields: ``EVENT t=T key=VALUE ...`` with JSON values."""
+    message = topics.event(12.5, "end", reason='a "quoted" reason = x', target=3, a=1 / 3,
+                           ok=True)  # fmt: skip
+    text = topics.event_text(message)
+    assert text == (
+        'end t=12.5 reason="a \\"quoted\\" reason = x" target=3 a=0.3333333333333333 ok=true'
+    )
+    assert topics.parse_event_text(text) == message
+    with pytest.raises(ValueError, match="expected ' key=VALUE'"):
+        topics.parse_event_text("end t=1 junk")
+
+
+def test_time_origin_is_set_once_before_any_record(tmp_path: Path) -> None:
+    with make_writer(tmp_path / "a.mcap", threaded=False) as log:
+        log.write(topics.CONTROLLER, 0, controller_msg(0.0, 0))
+        with pytest.raises(LogError, match="set once, before any record"):
+            log.set_time_origin(START_NS)
 
 
 def test_sync_mode_is_deterministic(tmp_path: Path) -> None:
@@ -165,7 +220,11 @@ def test_errors_and_exit_paths(tmp_path: Path) -> None:
         log.write("/cmd_vel", 0, {})
     log = make_writer(tmp_path / "bad.mcap")
     log.write(topics.CONTROLLER, 0, {"t": object()})
-    with pytest.raises(LogError, match="not JSON-serialisable"):
+    with pytest.raises(LogError, match=r"/controller message cannot be encoded.*not JSON"):
+        log.close()
+    log = make_writer(tmp_path / "bad_pose.mcap")
+    log.write(topics.ODOM, 0, {"frame_id": "world", "pose": {}})
+    with pytest.raises(LogError, match=r"/odom message cannot be encoded.*timestamp"):
         log.close()
     with pytest.raises(LogError, match="cannot be created"):
         make_writer(tmp_path / "exc.mcap" / "sub.mcap")
@@ -239,7 +298,7 @@ def test_sigkilled_writer_leaves_a_readable_file(tmp_path: Path) -> None:
     assert "truncated" in (run.report.warning or "")
     assert len(recovered) == len(times)
     assert recovered[-1].log_time_ns == times[-1]
-    assert run.metadata["versions"]["amr_hil_schema_version"] == "1"
+    assert run.metadata["versions"]["amr_hil_schema_version"] == "2"
 
 
 class RecordingTee:

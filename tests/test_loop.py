@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from helpers import problems
 
 from amr_hil.config import load_config
 from amr_hil.control import MotionController
@@ -134,9 +135,14 @@ class FakeBoard:
 class ListLog:
     def __init__(self) -> None:
         self.records: list[tuple[str, int, dict[str, Any]]] = []
+        self.origins: list[int] = []
+
+    def set_time_origin(self, start_unix_ns: int) -> None:
+        assert not self.records and not self.origins
+        self.origins.append(start_unix_ns)
 
     def write(self, topic: str, log_time_ns: int, message: Any) -> None:
-        assert not topics.validate(topic, message), topics.validate(topic, message)
+        assert not problems(topic, message), problems(topic, message)
         self.records.append((topic, log_time_ns, dict(message)))
 
     def topic(self, name: str) -> list[dict[str, Any]]:
@@ -384,7 +390,7 @@ def test_a_failing_log_ramps_down_and_says_so() -> None:
 
     class Broken(ListLog):
         def write(self, topic: str, log_time_ns: int, message: Any) -> None:
-            if log_time_ns > 1_000_000_000:
+            if log_time_ns - self.origins[0] > 1_000_000_000:
                 raise LogError("log x.mcap: writer failed (disk full)")
             super().write(topic, log_time_ns, message)
 
@@ -439,7 +445,7 @@ def test_a_log_failing_with_os_error_ramps_down_like_any_failing_log() -> None:
 
     class Full(ListLog):
         def write(self, topic: str, log_time_ns: int, message: Any) -> None:
-            if log_time_ns > 2_000_000_000:
+            if log_time_ns - self.origins[0] > 2_000_000_000:
                 raise OSError(errno.ENOSPC, "No space left on device")
             super().write(topic, log_time_ns, message)
 
@@ -563,3 +569,39 @@ def test_a_link_lost_at_the_final_motor_off_is_no_clean_exit() -> None:
     assert result.path_complete and not result.motors_off
     assert result.stop.reason is StopReason.LINK_FAULT and result.stop.reason.exit_status == 3
     assert result.stop.message.startswith("path complete; then link to the board lost")
+
+
+def test_log_times_are_the_wall_clock_of_the_first_deadline_plus_the_run_clock() -> None:
+    """Every record's log time is the origin given to the log plus its run time ``t``; the
+    origin is the Unix time at the first deadline (one period after the start here, on the
+    virtual clock), and /path carries the motions once, at run time 0."""
+    log = ListLog()
+    wall_at_start_ns = 1_760_000_000_000_000_000
+    path = load_path(PATH_3_2)
+    board = FakeBoard()
+    loop = ControlLoop(
+        board=board,
+        controller=MotionController(path, CONFIG),
+        clock=board.clock,
+        log=log,
+        config=CONFIG,
+        path=path,
+        options=LoopOptions.from_config(CONFIG, truth_every=1, duration_s=1.0),
+        unix_ns=lambda: wall_at_start_ns,
+    )
+    loop.run()
+    assert log.origins == [wall_at_start_ns + 10_000_000]  # run time 0 = first deadline
+    origin = log.origins[0]
+    timed = [(topic, t_ns, m) for topic, t_ns, m in log.records if "t" in m]
+    assert len(timed) > 500
+    for _, t_ns, m in timed:
+        assert t_ns == origin + round(m["t"] * 1e9)
+    for topic in (topics.ODOM, topics.TRUTH):
+        for _, t_ns, m in (r for r in log.records if r[0] == topic):
+            assert m["timestamp"] == {"sec": t_ns // 10**9, "nsec": t_ns % 10**9}
+    (path_record,) = [r for r in log.records if r[0] == topics.PATH]
+    assert path_record[1] == origin
+    poses = path_record[2]["poses"]
+    assert [(p["position"]["x"], p["position"]["y"]) for p in poses] == [
+        (m.x_m, m.y_m) for m in path.motions
+    ]

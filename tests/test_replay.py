@@ -10,7 +10,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-from mcap.reader import make_reader
+from helpers.raw_log import raw_messages
+from mcap.writer import Writer
 
 from amr_hil import odometry
 from amr_hil.cli import main as cli_main
@@ -120,15 +121,6 @@ def board_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     file = tmp_path_factory.mktemp("board") / "board.mcap"
     board_log(file)
     return file
-
-
-def raw_messages(file: Path) -> dict[str, list[tuple[int, dict[str, Any]]]]:
-    """Every message decoded with mcap's own reader (independent of amr_hil.log.reader)."""
-    out: dict[str, list[tuple[int, dict[str, Any]]]] = {}
-    with file.open("rb") as fh:
-        for _, channel, message in make_reader(fh).iter_messages(log_time_order=False):
-            out.setdefault(channel.topic, []).append((message.log_time, json.loads(message.data)))
-    return out
 
 
 def test_sim_summary_matches_the_simulation_and_the_raw_log(sim_file: tuple[Path, Any]) -> None:
@@ -306,11 +298,42 @@ def _log_with(file: Path, records: list[tuple[str, int, dict[str, Any]]]) -> Pat
     return file
 
 
+def _v1_log_with(file: Path, topic: str, message: dict[str, Any]) -> Path:
+    """A version-1 log (every topic JSON, as amr-hil wrote them before protobuf poses) with one
+    record, by mcap's own writer."""
+    with file.open("wb") as fh:
+        writer = Writer(fh)
+        writer.start()
+        writer.add_metadata("versions", {"amr_hil_schema_version": "1"})
+        schema = writer.register_schema(topics.POSE_IN_FRAME, "jsonschema",
+                                        json.dumps(topics.SCHEMAS[topic]).encode())  # fmt: skip
+        channel = writer.register_channel(topic, "json", schema, {"amr_hil_schema_version": "1"})
+        writer.add_message(channel, 0, json.dumps(message).encode(), 0)
+        writer.finish()
+    return file
+
+
+@pytest.mark.parametrize(
+    ("topic", "message"),
+    [
+        (topics.TRUTH, {"timestamp": {"sec": 0, "nsec": 0}, "frame_id": "world"}),
+        (topics.ODOM, {"pose": {"position": {"x": 0.0}}}),
+    ],
+)
+def test_malformed_version_1_pose_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture, topic: str, message: dict
+) -> None:
+    """A JSON pose of an old (version 1) log that breaks its schema: no traceback."""
+    file = _v1_log_with(tmp_path / "bad.mcap", topic, message)
+    assert cli_main(["replay", str(file), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"amr-hil replay: error: log {file}: malformed {topic} record at t = 0")
+    assert "\n" not in err
+
+
 @pytest.mark.parametrize(
     ("topic", "message", "what"),
     [
-        (topics.TRUTH, {"timestamp": {"sec": 0, "nsec": 0}, "frame_id": "world"}, "/truth"),
-        (topics.ODOM, {"pose": {"position": {"x": 0.0}}}, "/odom"),
         (topics.CONTROLLER, {"t": 0.0, "a": 1.0}, "/controller"),
         (topics.CONTROLLER, {"t": 0.0, "target": "one"}, "/controller"),
         (topics.BOARD_STATUS, {"t": 0.0, "flags": 3}, "/board/status"),

@@ -24,7 +24,8 @@ Edit = Callable[[str, int, dict[str, Any]], dict[str, Any]]
 
 
 def rewrite(src: Path, dst: Path, edit: Edit) -> None:
-    """Copy a log record by record with mcap's reader and writer, passing each message by edit."""
+    """Copy a log record by record with mcap's reader and writer, passing each JSON message by
+    edit (the protobuf ones are copied as they are)."""
     with src.open("rb") as fin, dst.open("wb") as fout:
         reader = make_reader(fin)
         writer = Writer(fout)
@@ -43,9 +44,12 @@ def rewrite(src: Path, dst: Path, edit: Edit) -> None:
                     channel.topic, channel.message_encoding, schemas[schema.id],
                     dict(channel.metadata),
                 )  # fmt: skip
-            data = edit(channel.topic, message.log_time, json.loads(message.data))
-            writer.add_message(channels[channel.id], message.log_time,
-                               json.dumps(data).encode(), message.publish_time)  # fmt: skip
+            data = message.data
+            if channel.message_encoding == "json":
+                edited = edit(channel.topic, message.log_time, json.loads(data))
+                data = json.dumps(edited).encode()
+            writer.add_message(channels[channel.id], message.log_time, data,
+                               message.publish_time)  # fmt: skip
         writer.finish()
 
 

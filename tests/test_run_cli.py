@@ -13,12 +13,15 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from helpers.paths import ROOT, SHORT_PATH
+from helpers import problems
 from helpers.processes import tagged_emulators
 
 from amr_hil.cli import main
+from amr_hil.log import LogMessage as RunLogMessage
 from amr_hil.log import RunLog, pose_from_message
 from amr_hil.log import topics as T
 from amr_hil.path import load_path
@@ -93,6 +96,16 @@ def test_lockstep_can_drives_the_3_2_path(tmp_path: Path, capsys: pytest.Capture
     _check_3_2_run(log_file)
 
 
+def on_run_clock(m: RunLogMessage) -> tuple[str, int, dict[str, Any]]:
+    """A record on the run clock: two runs differ only by their wall-clock start, and a
+    Foxglove stamp is the record's log time, so it goes too (checked to be that)."""
+    data = {k: v for k, v in m.data.items() if k != "timestamp"}
+    if "timestamp" in m.data:
+        stamp = m.data["timestamp"]
+        assert stamp["sec"] * 10**9 + stamp["nsec"] == m.log_time_ns
+    return m.topic, m.run_time_ns, data
+
+
 def test_the_c_firmware_drives_the_3_2_path_exactly_as_the_python_one(
     tmp_path: Path, serial_run: tuple[int, str, Path]
 ) -> None:
@@ -107,9 +120,7 @@ def test_the_c_firmware_drives_the_3_2_path_exactly_as_the_python_one(
     topics = [T.TRUTH, T.ODOM, T.CONTROLLER, T.WHEELS_COMMAND, T.WHEELS_ENCODER, T.BOARD_STATUS]
     python, c = (RunLog(f, progress=False).read_all(topics) for f in (serial_run[2], log_file))
     assert len(python) > 10_000
-    assert [(m.topic, m.log_time_ns, m.data) for m in c] == [
-        (m.topic, m.log_time_ns, m.data) for m in python
-    ]
+    assert [on_run_clock(m) for m in c] == [on_run_clock(m) for m in python]
 
 
 def test_same_path_and_config_give_identical_logs(
@@ -117,18 +128,23 @@ def test_same_path_and_config_give_identical_logs(
 ) -> None:
     files = [serial_run[2], tmp_path / "b.mcap"]
     assert main(["run", "--lockstep", "--path", str(PATH_3_2), "--log", str(files[1])]) == 0
-    a, b = (RunLog(f, progress=False).read_all() for f in files)
+    logs = [RunLog(f, progress=False) for f in files]
+    a, b = (log.read_all() for log in logs)
     assert len(a) > 10_000
-    assert [(m.topic, m.log_time_ns, m.data) for m in a] == [
-        (m.topic, m.log_time_ns, m.data) for m in b
-    ]
+
+    # Two lockstep runs differ only by their wall-clock start: log time = start + run clock.
+    assert [on_run_clock(m) for m in a] == [on_run_clock(m) for m in b]
+    for log, messages in zip(logs, (a, b), strict=True):
+        assert {m.log_time_ns - m.run_time_ns for m in messages} == {log.time_origin_ns}
+    assert logs[0].time_origin_ns != logs[1].time_origin_ns
+    assert abs(logs[1].time_origin_ns - time.time_ns()) < 600 * 10**9  # the run's real date
     # Every topic of the run is there.
     assert {m.topic for m in a} >= {
         T.ODOM, T.TRUTH, T.CONTROLLER, T.WHEELS_COMMAND, T.WHEELS_ENCODER,
         T.BOARD_STATUS, T.LOOP_TIMING, T.LINK, T.EVENTS,
     }  # fmt: skip
     for m in a[:2000]:
-        assert not T.validate(m.topic, m.data), (m.topic, T.validate(m.topic, m.data))
+        assert not problems(m.topic, m.data), (m.topic, problems(m.topic, m.data))
 
 
 def test_duration_bounds_a_run_and_exits_non_zero(

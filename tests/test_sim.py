@@ -6,9 +6,12 @@ import dataclasses
 import json
 import math
 from pathlib import Path as FilePath
+from typing import Any
 
 import pytest
-from mcap.reader import make_reader
+from helpers import problems
+from helpers.raw_log import metadata as raw_metadata
+from helpers.raw_log import raw_messages
 
 from amr_hil import cli
 from amr_hil.config import Config
@@ -96,20 +99,8 @@ def test_cli_rejects_bad_duration(capsys: pytest.CaptureFixture[str], duration: 
     assert "--duration" in capsys.readouterr().err
 
 
-def _read(file: FilePath) -> tuple[dict[str, list[tuple[int, dict]]], dict[str, dict[str, str]]]:
-    messages: dict[str, list[tuple[int, dict]]] = {}
-    with file.open("rb") as fh:
-        reader = make_reader(fh)
-        for schema, channel, message in reader.iter_messages(log_time_order=True):
-            assert channel.message_encoding == "json"
-            assert schema is not None and schema.encoding == "jsonschema"
-            json.loads(schema.data)  # a real JSON Schema document
-            messages.setdefault(channel.topic, []).append(
-                (message.log_time, json.loads(message.data))
-            )
-    with file.open("rb") as fh:
-        metadata = {m.name: dict(m.metadata) for m in make_reader(fh).iter_metadata()}
-    return messages, metadata
+def _read(file: FilePath) -> tuple[dict[str, list[tuple[int, Any]]], dict[str, dict[str, str]]]:
+    return raw_messages(file, log_time_order=True), raw_metadata(file)
 
 
 def test_cli_log_reads_back_with_mcap(
@@ -127,8 +118,8 @@ def test_cli_log_reads_back_with_mcap(
     for (t_ns, rec), (t2_ns, pose) in zip(controller, truth, strict=True):
         assert t_ns == t2_ns == round(rec["t"] * 1e9)
         assert set(required) <= set(rec)
-        assert topics.validate(topics.CONTROLLER, rec) == []
-        assert pose["frame_id"] == "world" and topics.validate(topics.TRUTH, pose) == []
+        assert problems(topics.CONTROLLER, rec) == []
+        assert pose["frame_id"] == "world" and problems(topics.TRUTH, pose) == []
     assert [rec["target"] for _, rec in controller] == sorted(
         rec["target"] for _, rec in controller
     )
@@ -148,6 +139,15 @@ def test_cli_log_reads_back_with_mcap(
     assert config["loop"]["rate_hz"] == 50.0 and config["controller"]["gamma"] == 1.35
     path = json.loads(metadata["path"]["json"])
     assert len(path["motion"]) == 7 and path["source"] == str(PAPER_3_2)
+    ((t_path, drawn),) = messages[topics.PATH]
+    start_ns = int(metadata["clock"]["start_unix_ns"])
+    assert t_path == 0
+    assert drawn["timestamp"] == {"sec": start_ns // 10**9, "nsec": start_ns % 10**9}
+    assert [(p["position"]["x"], p["position"]["y"]) for p in drawn["poses"]] == [
+        (m["x"], m["y"]) for m in path["motion"]
+    ]
+    # The run's real date: log times are Unix ns from the sim command's wall clock.
+    assert int(metadata["clock"]["start_unix_ns"]) > 1_700_000_000 * 10**9
 
 
 @pytest.mark.parametrize("gamma", [1.35, 2.0, 4.0])

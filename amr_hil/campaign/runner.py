@@ -58,6 +58,10 @@ class _Tee:
     def __init__(self, first: LogSink, second: LogSink) -> None:
         self.first, self.second = first, second
 
+    def set_time_origin(self, start_unix_ns: int) -> None:
+        self.first.set_time_origin(start_unix_ns)
+        self.second.set_time_origin(start_unix_ns)
+
     def write(self, topic: str, log_time_ns: int, message: Mapping[str, Any]) -> None:
         self.first.write(topic, log_time_ns, message)
         self.second.write(topic, log_time_ns, message)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import platform
 import sys
+import time
 from pathlib import Path
 
 from amr_hil.advice import advise
@@ -76,7 +77,9 @@ def main(args: argparse.Namespace) -> int:
             flush_period_s=config.log.flush_period_s,
             threaded=False,
         ) as writer:
-            result = simulate(path, config, duration_s=args.duration, writer=writer)
+            result = simulate(
+                path, config, duration_s=args.duration, writer=writer, start_unix_ns=time.time_ns()
+            )
     print(format_summary(result, config.loop.rate_hz))
     if args.log is not None:
         print(f"log written to {args.log}")

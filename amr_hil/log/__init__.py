@@ -1,4 +1,4 @@
-"""MCAP run log: topics and JSON schemas, the threaded writer, the streaming reader."""
+"""MCAP run log: topics (schemas, encodings, message builders), the threaded writer, the reader."""
 
 from amr_hil.log.errors import LogError
 from amr_hil.log.reader import LogMessage, ReadReport, RunLog

@@ -1,12 +1,19 @@
-"""Streaming, damage-tolerant reader of run logs.
+"""Streaming, damage-tolerant reader of run logs, on mcap's ``StreamReader(validate_crcs=True)``.
 
-The file is read record by record (one chunk in memory at a time), never as a whole. A truncated
-file (a killed writer) or a corrupted chunk (bad CRC, bad compression, bad framing) ends the pass
-at the damage: everything before it is yielded and ``RunLog.report`` says how much was recovered.
-A record of an unknown (private, >= 0x80) opcode is skipped as the MCAP spec says, and reported
-as damage: amr-hil writes none, so one in its log is a corrupted opcode byte. So is a record whose
-body does not have its opcode's shape (a chunk whose opcode byte reads footer, say). A file that
-is not MCAP, and a channel with an unknown schema version, raise one ``LogError``.
+mcap's reader parses the records, decompresses each chunk (one in memory at a time) and checks
+the chunk and data-section CRCs; what it raises on damage (``EndOfFile``, ``CRCValidationError``,
+a decompression error, ``InvalidMagic`` after the footer) ends the pass: everything before it is
+yielded and ``RunLog.report`` says how much was recovered and why it stopped. On top of it,
+``_DamageAwareReader`` looks at each record's opcode and length before mcap trusts them: a length
+past the end of the file is damage, an opcode outside the spec's range (< 0x80) is damage, and a
+record of a private opcode (>= 0x80; amr-hil writes none, so it is a corrupted opcode byte) or
+one whose body does not have its opcode's shape (a chunk whose opcode byte reads footer, say) is
+skipped and reported instead of being read as the end of the file. A file that is not MCAP and a
+channel of an unknown schema version raise one ``LogError``.
+
+Messages are decoded by their channel's encoding and schema (``topics.decoder``): JSON, and the
+Foxglove protobuf messages of version 2; each comes with its log time (Unix ns in version 2)
+and its run-clock time (log time minus the ``clock`` metadata's ``start_unix_ns``).
 """
 
 from __future__ import annotations
@@ -17,52 +24,112 @@ import os
 import stat
 import struct
 import sys
-import zlib
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
 from mcap.data_stream import ReadDataStream
+from mcap.exceptions import EndOfFile, InvalidMagic, McapError
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, Header, Metadata, Schema
+from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, MessageIndex, Metadata
+from mcap.records import Schema as SchemaRecord
+from mcap.stream_reader import CRCValidationError, StreamReader
 
 from amr_hil.log import topics
 from amr_hil.log.errors import LogError
 
-MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))
 _KNOWN_OPCODES = {int(op) for op in Opcode}
-_MAX_RECORD = 1 << 30
-_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
-_JSON = json.JSONDecoder()
 _FIXED_BODY = {Opcode.FOOTER: 20, Opcode.SUMMARY_OFFSET: 17, Opcode.DATA_END: 4}
 _MISFIT = 0x100
 """Added to the opcode of a record whose body does not have that record's shape."""
+_PARSE_ERRORS = (McapError, ValueError, struct.error, UnicodeDecodeError, RuntimeError, EOFError)
+"""What mcap's record parsing and chunk decompression raise on damaged bytes (zstandard's
+``ZstdError`` and lz4's decompression errors are ``ValueError`` / ``RuntimeError`` subclasses)."""
 
 
-def _fits(opcode: int, body: bytes) -> bool:
-    """Whether a body has the shape of its opcode's record (fixed size; message index array)."""
-    if opcode in _FIXED_BODY:
-        return len(body) == _FIXED_BODY[opcode]
-    if opcode == Opcode.MESSAGE_INDEX:
-        if len(body) < 6:
-            return False
-        size = int.from_bytes(body[2:6], "little")
-        return size % 16 == 0 and len(body) == 6 + size
-    return True
+def _message_index_fits(body: bytes) -> bool:
+    if len(body) < 6:
+        return False
+    size = int.from_bytes(body[2:6], "little")
+    return size % 16 == 0 and len(body) == 6 + size
 
 
 class _Damage(Exception):
     """Internal: the file is damaged at this point; the message says how."""
 
 
+class _DamageAwareReader(StreamReader):
+    """mcap's ``StreamReader`` that checks each record's length and opcode before parsing it.
+
+    ``skipped`` lists (opcode, offset) of the records skipped as damaged (``_MISFIT`` added to
+    the opcode of a misfit); ``record_end`` is the offset just past the last record started.
+    """
+
+    def __init__(self, fh: IO[bytes], file_bytes: int, *, emit_chunks: bool = False) -> None:
+        super().__init__(fh, emit_chunks=emit_chunks, validate_crcs=True, record_size_limit=None)
+        self.file_bytes = file_bytes
+        self.skipped: list[tuple[int, int]] = []
+        self.record_end = 8
+
+    @property
+    def position(self) -> int:
+        """Bytes consumed so far (the file offset: the reader starts at the magic)."""
+        return int(self._stream.count)
+
+    def _read_record(self, opcode: int, length: int) -> Any:
+        offset = self.position - 9
+        remaining = self.file_bytes - self.position
+        if length > remaining:
+            raise _Damage(
+                f"record at byte {offset} needs {length} bytes, only {remaining} remain "
+                "(truncated or corrupted)"
+            )
+        self.record_end = self.position + length
+        if opcode not in _KNOWN_OPCODES:
+            if opcode < 0x80:
+                raise _Damage(f"unknown record opcode 0x{opcode:02x} at byte {offset} (corrupted)")
+            self._stream.read(length)
+            self.skipped.append((opcode, offset))
+            return None
+        if opcode in _FIXED_BODY and length != _FIXED_BODY[opcode]:
+            self._stream.read(length)
+            self.skipped.append((_MISFIT | opcode, offset))
+            return None
+        if opcode == Opcode.MESSAGE_INDEX:
+            body = self._stream.read(length)
+            if not _message_index_fits(body):
+                self.skipped.append((_MISFIT | opcode, offset))
+                return None
+            return MessageIndex.read(ReadDataStream(io.BytesIO(body)))
+        return super()._read_record(opcode, length)
+
+
+def _damage_text(err: BaseException, reader: _DamageAwareReader) -> str:
+    """One phrase for what mcap (or the checks above) met."""
+    if isinstance(err, _Damage):
+        return str(err)
+    if isinstance(err, EndOfFile):
+        if reader.position == reader.record_end:
+            return f"file ends at byte {reader.position} without a footer (truncated)"
+        return f"file ends inside the record at byte {reader.record_end} (truncated)"
+    if isinstance(err, CRCValidationError):
+        where = "data section" if isinstance(err.record, DataEnd) else "chunk"
+        return f"{where} fails its CRC check (corrupted)"
+    if isinstance(err, InvalidMagic):
+        return "no MCAP magic after the footer (corrupted)"
+    what = f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
+    return f"malformed record near byte {reader.record_end} ({what}; corrupted)"
+
+
 @dataclass(frozen=True)
 class LogMessage:
-    """One decoded message."""
+    """One decoded message: ``log_time_ns`` as in the file, ``run_time_ns`` on the run clock."""
 
     topic: str
     log_time_ns: int
     data: dict[str, Any]
+    run_time_ns: int
 
 
 @dataclass(frozen=True)
@@ -96,60 +163,20 @@ class ReadReport:
         )
 
 
-def _read_exact(fh: IO[bytes], n: int, what: str, offset: int) -> bytes:
-    data = fh.read(n)
-    if len(data) != n:
-        raise _Damage(f"file ends inside {what} at byte {offset} (truncated)")
-    return data
-
-
-def _decompress(chunk: Chunk) -> bytes:
-    try:
-        if chunk.compression == "zstd":
-            import zstandard
-
-            data = zstandard.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
-        elif chunk.compression == "lz4":
-            import lz4.frame
-
-            data = lz4.frame.decompress(chunk.data)
-        elif chunk.compression == "":
-            data = chunk.data
-        else:
-            raise _Damage(f"chunk uses unknown compression {chunk.compression!r}")
-    except _Damage:
-        raise
-    except ImportError as err:
-        raise _Damage(f"chunk compression {chunk.compression!r} unavailable ({err})") from None
-    except Exception as err:
-        raise _Damage(f"chunk does not decompress ({type(err).__name__}: {err})") from None
-    if len(data) != chunk.uncompressed_size:
-        raise _Damage("chunk decompresses to the wrong size")
-    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
-        raise _Damage("chunk fails its CRC check")
-    return data
-
-
-def _inner_records(data: bytes) -> Iterator[tuple[int, bytes]]:
-    pos, end = 0, len(data)
-    while pos < end:
-        if end - pos < 9:
-            raise _Damage("chunk ends inside a record header")
-        opcode = data[pos]
-        length = int.from_bytes(data[pos + 1 : pos + 9], "little")
-        pos += 9
-        if length > end - pos:
-            raise _Damage("chunk record runs past the chunk's end")
-        yield opcode, data[pos : pos + length]
-        pos += length
+@dataclass(frozen=True)
+class _Channel:
+    topic: str
+    decode: Callable[[bytes], Any]
+    kind: str  # what a message is, for the damage text: "JSON" or "protobuf"
 
 
 class RunLog:
     """A run log opened for streaming reads.
 
     Opening reads the header and the metadata records at the start of the file (``config``,
-    ``path``, ``versions``); ``messages()`` makes one pass over the file, and can be called again.
-    Raises ``LogError`` when the file is missing, not MCAP, or of an unknown schema version.
+    ``path``, ``versions``, ``clock``); ``messages()`` makes one pass over the file, and can be
+    called again. Raises ``LogError`` when the file is missing, not MCAP, or of an unknown
+    schema version.
     """
 
     def __init__(
@@ -181,120 +208,93 @@ class RunLog:
         except OSError as err:
             raise LogError(f"log {self.file}: cannot be read ({err.strerror})") from None
         version = self.metadata.get(topics.META_VERSIONS, {}).get(topics.SCHEMA_VERSION_KEY)
-        if version is not None and version != topics.SCHEMA_VERSION:
+        if version is not None and version not in topics.READABLE_VERSIONS:
             raise LogError(self._version_message(f"the log says schema version {version!r}"))
+        self.time_origin_ns = self._time_origin()
 
     def _version_message(self, what: str) -> str:
-        return (
-            f"log {self.file}: unknown schema version: {what}; this amr-hil reads version "
-            f"{topics.SCHEMA_VERSION}"
-        )
+        readable = " and ".join(topics.READABLE_VERSIONS)
+        return f"log {self.file}: unknown schema version: {what}; this amr-hil reads {readable}"
+
+    def _time_origin(self) -> int:
+        """``clock.start_unix_ns``: the Unix time of run-clock 0; 0 (run clock) when absent."""
+        raw = self.metadata.get(topics.META_CLOCK, {}).get("start_unix_ns", "0")
+        try:
+            return int(raw)
+        except ValueError:
+            raise LogError(f"log {self.file}: metadata 'clock' start_unix_ns {raw!r}") from None
 
     def _open(self, fh: IO[bytes]) -> None:
-        magic = fh.read(8)
-        if magic != MAGIC:
+        if fh.read(8) != bytes((137, 77, 67, 65, 80, 48, 13, 10)):
             raise LogError(f"log {self.file}: not an MCAP file (no MCAP magic at its start)")
+        fh.seek(0)
+        reader = _DamageAwareReader(fh, self.file_bytes, emit_chunks=True)
         try:
-            for opcode, body, _ in self._records(fh):
-                if opcode == Opcode.HEADER:
-                    self.header = self._parse(Header.read, body, "header")
-                elif opcode == Opcode.METADATA:
-                    record = self._parse(Metadata.read, body, "metadata")
+            for record in reader.records:
+                if isinstance(record, Header):
+                    self.header = record
+                elif isinstance(record, Metadata):
                     self.metadata[record.name] = dict(record.metadata)
-                elif opcode in (Opcode.CHUNK, Opcode.MESSAGE, Opcode.DATA_END, Opcode.FOOTER):
+                elif isinstance(record, Chunk | Message | DataEnd | Footer):
                     return
-        except _Damage:
+        except (_Damage, *_PARSE_ERRORS):
             return  # messages() meets the same damage and reports it
-
-    def _records(self, fh: IO[bytes]) -> Iterator[tuple[int, bytes, int]]:
-        """(opcode, body, end offset) of the top-level records; raises _Damage, ends at footer.
-
-        A record whose body does not fit its opcode comes with ``_MISFIT`` added to the opcode.
-        """
-        while True:
-            offset = fh.tell()
-            head = fh.read(9)
-            if not head:
-                raise _Damage(f"file ends at byte {offset} without a footer (truncated)")
-            if len(head) < 9:
-                raise _Damage(f"file ends inside a record header at byte {offset} (truncated)")
-            opcode = head[0]
-            length = int.from_bytes(head[1:9], "little")
-            if opcode not in _KNOWN_OPCODES and opcode < 0x80:
-                raise _Damage(f"unknown record opcode 0x{opcode:02x} at byte {offset} (corrupted)")
-            remaining = self.file_bytes - offset - 9
-            if length > min(remaining, _MAX_RECORD):
-                if length <= remaining:
-                    raise _Damage(f"record at byte {offset} is implausibly long (corrupted)")
-                raise _Damage(
-                    f"record at byte {offset} needs {length} bytes, only {remaining} remain "
-                    "(truncated or corrupted)"
-                )
-            body = _read_exact(fh, length, "a record", offset)
-            if not _fits(opcode, body):
-                yield _MISFIT | opcode, body, fh.tell()
-                continue
-            yield opcode, body, fh.tell()
-            if opcode == Opcode.FOOTER:
-                return
 
     def messages(self, topic_filter: Iterable[str] | None = None) -> Iterator[LogMessage]:
         """Yield the messages in file order; set ``report`` when the pass ends."""
         wanted = None if topic_filter is None else set(topic_filter)
-        channels: dict[int, str] = {}
+        origin = self.time_origin_ns
+        channels: dict[int, _Channel] = {}
+        schemas: dict[int, str] = {}
         count = 0
         first: int | None = None
         last: int | None = None
         damage: str | None = None
         complete = False
-        end = 0
-        skipped: list[tuple[int, int]] = []  # (opcode, offset): unknown or misfit records
+        end = 8
         bar = self._progress_bar()
         try:
             with self.file.open("rb") as fh:
-                fh.read(8)
-                end = 8
+                reader = _DamageAwareReader(fh, self.file_bytes)
                 try:
-                    for opcode, body, end in self._records(fh):
+                    for record in reader.records:
                         if bar is not None:
-                            bar.update(end - bar.n)
-                        if opcode == Opcode.FOOTER:
-                            complete = True
-                        elif opcode == Opcode.METADATA:
-                            record = self._parse(Metadata.read, body, "metadata")
-                            self.metadata[record.name] = dict(record.metadata)
-                        if opcode == Opcode.CHUNK:
-                            chunk = self._parse(Chunk.read, body, "chunk")
-                            inner = list(_inner_records(_decompress(chunk)))
-                        elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
-                            inner = [(opcode, body)]
-                        else:
-                            if opcode not in _KNOWN_OPCODES:
-                                skipped.append((opcode, end - 9 - len(body)))
-                            continue
-                        decoded = [
-                            m
-                            for m in (self._inner(op, b, channels) for op, b in inner)
-                            if m is not None
-                        ]
-                        for message in decoded:
+                            bar.update(reader.position - bar.n)
+                        if isinstance(record, Message):
+                            channel = channels.get(record.channel_id)
+                            if channel is None:
+                                raise _Damage(
+                                    f"message on unknown channel id {record.channel_id} (corrupted)"
+                                )
+                            data = self._decode(channel, record.data)
                             count += 1
-                            first = message.log_time_ns if first is None else first
-                            last = message.log_time_ns
-                            if wanted is None or message.topic in wanted:
-                                yield message
-                except _Damage as err:
-                    damage = str(err)
+                            first = record.log_time if first is None else first
+                            last = record.log_time
+                            if wanted is None or channel.topic in wanted:
+                                yield LogMessage(
+                                    channel.topic, record.log_time, data, record.log_time - origin
+                                )
+                        elif isinstance(record, Channel):
+                            channels[record.id] = self._channel(record, schemas)
+                        elif isinstance(record, SchemaRecord):
+                            schemas[record.id] = record.name
+                        elif isinstance(record, Metadata):
+                            self.metadata[record.name] = dict(record.metadata)
+                        elif isinstance(record, Footer):
+                            complete = True
+                        end = reader.position
+                except (_Damage, *_PARSE_ERRORS) as err:
+                    damage = _damage_text(err, reader)
         except OSError as err:
             raise LogError(f"log {self.file}: cannot be read ({err.strerror})") from None
         finally:
             if bar is not None:
                 bar.close()
-        if skipped:
-            opcode, offset = skipped[0]
+        if reader.skipped:
+            opcode, offset = reader.skipped[0]
             what = "does not fit its opcode" if opcode & _MISFIT else "has an unknown opcode"
             note = (
-                f"skipped {len(skipped)} damaged record(s) (the first, opcode "
+                f"skipped {len(reader.skipped)} damaged record(s) (the first, opcode "
                 f"0x{opcode & 0xFF:02x} at byte {offset}, {what}; corrupted)"
             )
             damage = note if damage is None else f"{note}; {damage}"
@@ -311,37 +311,31 @@ class RunLog:
         if self.report.warning is not None and self.on_warning is not None:
             self.on_warning(self.report.warning)
 
-    def _parse(self, reader: Callable[..., Any], body: bytes, what: str, *extra: Any) -> Any:
-        try:
-            return reader(ReadDataStream(io.BytesIO(body)), *extra)
-        except Exception as err:
-            raise _Damage(f"malformed {what} record ({type(err).__name__})") from None
+    def _channel(self, record: Channel, schemas: dict[int, str]) -> _Channel:
+        version = record.metadata.get(topics.SCHEMA_VERSION_KEY)
+        if version not in topics.READABLE_VERSIONS:
+            what = "no schema version" if version is None else f"schema version {version!r}"
+            raise LogError(self._version_message(f"channel {record.topic} has {what}"))
+        schema = schemas.get(record.schema_id, "")
+        decode = topics.decoder(record.message_encoding, schema)
+        if decode is None:
+            raise LogError(
+                f"log {self.file}: channel {record.topic} is {record.message_encoding} "
+                f"{schema!r}, which this amr-hil does not read"
+            )
+        kind = "JSON" if record.message_encoding == topics.JSON else record.message_encoding
+        return _Channel(record.topic, decode, kind)
 
-    def _inner(self, opcode: int, body: bytes, channels: dict[int, str]) -> LogMessage | None:
-        if opcode == Opcode.SCHEMA:
-            self._parse(Schema.read, body, "schema")
-        elif opcode == Opcode.CHANNEL:
-            channel: Channel = self._parse(Channel.read, body, "channel")
-            version = channel.metadata.get(topics.SCHEMA_VERSION_KEY)
-            if version != topics.SCHEMA_VERSION:
-                what = "no schema version" if version is None else f"schema version {version!r}"
-                raise LogError(self._version_message(f"channel {channel.topic} has {what}"))
-            channels[channel.id] = channel.topic
-        elif opcode == Opcode.MESSAGE:
-            if len(body) < _MESSAGE_HEAD.size:
-                raise _Damage("malformed message record (too short)")
-            channel_id, _, log_time, _ = _MESSAGE_HEAD.unpack_from(body)
-            topic = channels.get(channel_id)
-            if topic is None:
-                raise _Damage(f"message on unknown channel id {channel_id} (corrupted)")
-            try:
-                data = _JSON.decode(body[_MESSAGE_HEAD.size :].decode())
-            except (UnicodeDecodeError, json.JSONDecodeError):
-                raise _Damage(f"a {topic} message is not valid JSON (corrupted)") from None
-            if not isinstance(data, dict):
-                raise _Damage(f"a {topic} message is not a JSON object (corrupted)")
-            return LogMessage(topic, log_time, data)
-        return None
+    @staticmethod
+    def _decode(channel: _Channel, data: bytes) -> dict[str, Any]:
+        try:
+            value = channel.decode(data)
+        except Exception:  # json, UTF-8 and protobuf decode errors: the bytes are damaged
+            raise _Damage(f"a {channel.topic} message is not valid {channel.kind} (corrupted)"
+                          ) from None  # fmt: skip
+        if not isinstance(value, dict):
+            raise _Damage(f"a {channel.topic} message is not a JSON object (corrupted)")
+        return value
 
     def _progress_bar(self) -> Any:
         if not self.progress:
@@ -373,3 +367,4 @@ class RunLog:
     def read_all(self, topic_filter: Iterable[str] | None = None) -> list[LogMessage]:
         """All messages in a list (tests and small logs only)."""
         return list(self.messages(topic_filter))
+

@@ -18,6 +18,11 @@ a live viewer is served exactly what the log holds, whatever its encodings.
 
 ``threaded=False`` writes synchronously and flushes on the log clock instead of wall time: the
 file's bytes are then a function of the messages alone (deterministic tests, lockstep runs).
+
+Log times are Unix ns: the caller stamps its records with the run's wall-clock start plus its
+run clock and tells the writer that start once, before the first record
+(``set_time_origin``); it goes into the ``clock`` metadata record, ahead of every message, so a
+reader recovers the run clock of records that carry no ``t`` (the Foxglove poses).
 """
 
 from __future__ import annotations
@@ -30,7 +35,6 @@ import threading
 import time
 from collections import deque
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, Protocol
 
@@ -39,6 +43,7 @@ from mcap.writer import CompressionType, Writer
 from amr_hil import __version__
 from amr_hil.log import topics
 from amr_hil.log.errors import LogError
+from amr_hil.log.topics import ChannelInfo
 
 try:
     import zstandard  # noqa: F401
@@ -73,17 +78,6 @@ def path_metadata(path: _ToDict) -> dict[str, str]:
     """The ``path`` metadata record: the whole path as ``json``, and its source file."""
     data = dict(path.to_dict())
     return {"json": _json(data), "source": str(data.get("source", ""))}
-
-
-@dataclass(frozen=True)
-class ChannelInfo:
-    """A channel as registered in the MCAP file: what a viewer needs to decode its messages."""
-
-    topic: str
-    schema_name: str
-    schema_encoding: str
-    schema_data: bytes
-    message_encoding: str
 
 
 class LogTee(Protocol):
@@ -140,6 +134,8 @@ class RunLogWriter:
         self._written = 0
         self._last_time_ns = 0
         self._closed = False
+        self._origin_set = False
+        self._origin_ns = 0
         self._error: BaseException | None = None
         self._channels: dict[str, int] = {}
         self._sequence: dict[str, int] = {}
@@ -177,7 +173,7 @@ class RunLogWriter:
         self._last_flush_wall = time.monotonic()
         self._last_flush_log_ns = 0
         self._queue_size = queue_size
-        self._pending: deque[tuple[str, int, Mapping[str, Any]]] = deque()
+        self._pending: deque[tuple[str | None, int, Mapping[str, Any]]] = deque()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         if threaded:
@@ -211,6 +207,21 @@ class RunLogWriter:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def set_time_origin(self, start_unix_ns: int) -> None:
+        """The Unix time [ns] of run-clock 0, once and before the first ``write()``: written as
+        the ``clock`` metadata record (``start_unix_ns``), ahead of every message."""
+        if self._closed:
+            raise LogError(f"log {self.file}: time origin set after close")
+        if self._origin_set or self._written or self._pending:
+            raise LogError(f"log {self.file}: the time origin is set once, before any record")
+        self._origin_set = True
+        self._origin_ns = int(start_unix_ns)
+        item = (None, self._origin_ns, {})
+        if self._threaded:
+            self._pending.append(item)
+        else:
+            self._write_one(item)
+
     def write(self, topic: str, log_time_ns: int, message: Mapping[str, Any]) -> None:
         """Queue one record; ``message`` belongs to the log from now on (do not mutate it)."""
         if self._closed:
@@ -238,37 +249,31 @@ class RunLogWriter:
     def _channel(self, topic: str) -> int:
         channel_id = self._channels.get(topic)
         if channel_id is None:
+            spec = ChannelInfo.of(topic)
             schema_id = self._mcap.register_schema(
-                name=topics.schema_name(topic),
-                encoding=topics.SCHEMA_ENCODING,
-                data=topics.schema_bytes(topic),
+                name=spec.schema_name, encoding=spec.schema_encoding, data=spec.schema_data
             )
             channel_id = self._mcap.register_channel(
                 topic=topic,
-                message_encoding=topics.MESSAGE_ENCODING,
+                message_encoding=spec.message_encoding,
                 schema_id=schema_id,
                 metadata={topics.SCHEMA_VERSION_KEY: topics.SCHEMA_VERSION},
             )
             self._channels[topic] = channel_id
             self._sequence[topic] = 0
             if self._tee is not None:
-                self._tee.channel(
-                    ChannelInfo(
-                        topic,
-                        topics.schema_name(topic),
-                        topics.SCHEMA_ENCODING,
-                        topics.schema_bytes(topic),
-                        topics.MESSAGE_ENCODING,
-                    )
-                )
+                self._tee.channel(spec)
         return channel_id
 
-    def _write_one(self, item: tuple[str, int, Mapping[str, Any]]) -> None:
+    def _write_one(self, item: tuple[str | None, int, Mapping[str, Any]]) -> None:
         topic, log_time_ns, message = item
+        if topic is None:
+            self._mcap.add_metadata(topics.META_CLOCK, {"start_unix_ns": str(log_time_ns)})
+            return
         try:
-            data = json.dumps(message, separators=(",", ":")).encode()
-        except (TypeError, ValueError) as err:
-            raise LogError(f"{topic} message is not JSON-serialisable: {err}") from None
+            data = topics.encode(topic, log_time_ns, message)
+        except (TypeError, ValueError, KeyError, AttributeError) as err:
+            raise LogError(f"{topic} message cannot be encoded: {err!r}") from None
         channel_id = self._channel(topic)
         sequence = self._sequence[topic]
         self._sequence[topic] = sequence + 1
@@ -319,9 +324,10 @@ class RunLogWriter:
                 self._thread.join()
             if self._error is None:
                 written, dropped = self._written, self._dropped
-                stats = {"t": self._last_time_ns * 1e-9, "event": "log_closed"}
-                stats |= {"dropped": dropped, "messages": written}
-                self._write_one((topics.EVENTS, self._last_time_ns, stats))
+                last_ns = max(self._last_time_ns, self._origin_ns)
+                t_s = (last_ns - self._origin_ns) * 1e-9
+                stats = topics.event(t_s, "log_closed", dropped=dropped, messages=written)
+                self._write_one((topics.EVENTS, last_ns, stats))
                 self._mcap.add_metadata(
                     topics.META_LOG_STATS, {"dropped": str(dropped), "messages": str(written)}
                 )

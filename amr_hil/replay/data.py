@@ -88,6 +88,7 @@ class RunData:
     flags_seen: dict[str, float]  # board flag name -> first time seen [s]
     controller_modes: tuple[str, ...] = field(default=(), repr=False)
     report: ReadReport | None = None
+    time_origin_ns: int = 0  # Unix time of run time 0 (metadata ``clock``); 0 in old logs
 
     @property
     def label(self) -> str:
@@ -125,11 +126,17 @@ class RunColumns:
         self.flags: dict[str, float] = {}
         self.modes: list[str] = []
         self._mode_index: dict[str, str] = {}
+        self.time_origin_ns = 0
+
+    def set_time_origin(self, start_unix_ns: int) -> None:
+        """The Unix time of run time 0 (the log sink interface): log times less it are the
+        run clock."""
+        self.time_origin_ns = int(start_unix_ns)
 
     def write(self, topic: str, log_time_ns: int, d: Any) -> None:
         """One record (the log sink interface of ``RunLogWriter``); LogError if it is not of
         its topic's schema."""
-        t = log_time_ns * 1e-9
+        t = (log_time_ns - self.time_origin_ns) * 1e-9
         try:
             if topic == topics.TRUTH or topic == topics.ODOM:
                 x, y, theta = topics.pose_from_message(d)
@@ -185,6 +192,7 @@ class RunColumns:
             flags_seen=self.flags,
             controller_modes=tuple(self.modes),
             report=report,
+            time_origin_ns=self.time_origin_ns,
         )
 
 
@@ -201,6 +209,7 @@ def load_run(
     """
     log = RunLog(file, progress=progress, on_warning=on_warning)
     columns = RunColumns(str(file))
+    columns.set_time_origin(log.time_origin_ns)
     for msg in log.messages():
         columns.write(msg.topic, msg.log_time_ns, msg.data)
     return columns.run_data(

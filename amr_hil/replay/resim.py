@@ -186,7 +186,7 @@ def resimulate(
     params = (
         odometry.OdometryParams.from_config(config, apply_wheel_signs=False) if encoders else None
     )
-    units = (wheel_units(config, "left"), wheel_units(config, "right")) if encoders else None
+    units = (wheel_units(config, "left"), wheel_units(config, "right"))
     wheels = wheel_map(config)
     initial: tuple[int, int] | None = None
     state: Any = None
@@ -198,7 +198,7 @@ def resimulate(
             if cmp.divergence is not None:
                 break
             t_ns, data, topic = msg.log_time_ns, msg.data, msg.topic
-            t_s = t_ns * 1e-9
+            t_s = msg.run_time_ns * 1e-9
             if topic == topics.EVENTS and data.get("event") == "start":
                 if "left_counts" in data and "right_counts" in data:
                     initial = (int(data["left_counts"]), int(data["right_counts"]))
@@ -220,19 +220,15 @@ def resimulate(
                         raise LogError(f"log {file}: /controller at {t_s} s before any encoder")
                     pose = state.pose
                     if pending_command is not None and pending_command[0] == t_ns:
-                        expected = {
-                            "t": data.get("t"),  # the cycle's time, as on /controller
-                            "v_left_mps": previous.left_mps,
-                            "v_right_mps": previous.right_mps,
-                        }
-                        if units is not None and "axis0_velocity_word" in pending_command[1]:
-                            word0, word1 = wheels.to_axes(
-                                units[0].velocity_word(previous.left_mps),
-                                units[1].velocity_word(previous.right_mps),
-                            )
-                            expected["axis0_velocity_word"] = word0
-                            expected["axis1_velocity_word"] = word1
-                        cmp.check(t_s, topics.WHEELS_COMMAND, pending_command[1], expected)
+                        logged = pending_command[1]
+                        words = (*units, wheels) if "axis0_velocity_word" in logged else None
+                        expected = topics.wheels_command(
+                            data.get("t"),  # the cycle's time, as on /controller
+                            previous.left_mps,
+                            previous.right_mps,
+                            words,
+                        )
+                        cmp.check(t_s, topics.WHEELS_COMMAND, logged, expected)
                         if cmp.divergence is not None:
                             break
                 elif last_truth is not None and last_truth[0] == t_ns:

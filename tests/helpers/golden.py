@@ -1,9 +1,13 @@
 """Digests of run logs, to check that a mode reproduces logs written by an earlier version.
 
 ``log_digests(file)`` reads every message of an MCAP run log and returns, per topic, the number
-of messages and a SHA-256 over (log time, canonical JSON of the message) in log order: two logs
+of messages and a SHA-256 over (run time, canonical JSON of the message) in log order: two logs
 with equal digests have the same messages bit for bit (floats are hashed by ``repr``, which JSON
-keeps exactly). Metadata (config, versions, log_stats) is not hashed: it names the version.
+keeps exactly). Metadata (config, versions, clock, log_stats) is not hashed: it names the
+version and the date. The digests do not depend on the log's schema version: times are on the
+run clock (schema version 2 logs Unix times, ``clock.start_unix_ns`` plus the run clock), a
+Foxglove ``timestamp`` (the log time) is hashed as that run time, and ``/path`` (added in
+version 2, once per run) is left out, also from the closing record's count of messages.
 
 ``python tests/helpers/golden.py OUT.json`` re-records ``tests/data/scale_golden.json``'s runs
 with the code checked out (see ``GOLDEN_RUNS``); it was run on main at 572132c, before
@@ -19,6 +23,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from amr_hil.log import topics
 from amr_hil.log.reader import RunLog
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -64,9 +69,18 @@ def log_digests(file: Path) -> dict[str, list[Any]]:
     """{topic: [message count, sha256 hex]} over every message of the log, in log order."""
     hashes: dict[str, Any] = {}
     counts: dict[str, int] = {}
+    paths = 0
     for msg in RunLog(file, progress=False).messages():
+        if msg.topic == topics.PATH:
+            paths += 1
+            continue
+        data = dict(msg.data)
+        if msg.topic == topics.EVENTS and data.get("event") == "log_closed":
+            data["messages"] -= paths
+        if "timestamp" in data:
+            data["timestamp"] = {"sec": msg.run_time_ns // 10**9, "nsec": msg.run_time_ns % 10**9}
         h = hashes.setdefault(msg.topic, hashlib.sha256())
-        h.update(f"{msg.log_time_ns} {_canonical(msg.data)}\n".encode())
+        h.update(f"{msg.run_time_ns} {_canonical(data)}\n".encode())
         counts[msg.topic] = counts.get(msg.topic, 0) + 1
     return {topic: [counts[topic], hashes[topic].hexdigest()] for topic in sorted(hashes)}
 
