@@ -18,7 +18,6 @@ and its run-clock time (log time minus the ``clock`` metadata's ``start_unix_ns`
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import stat
@@ -29,10 +28,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, InvalidMagic, McapError
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, MessageIndex, Metadata
+from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata
 from mcap.records import Schema as SchemaRecord
 from mcap.stream_reader import CRCValidationError, StreamReader
 
@@ -96,12 +94,10 @@ class _DamageAwareReader(StreamReader):
             self._stream.read(length)
             self.skipped.append((_MISFIT | opcode, offset))
             return None
-        if opcode == Opcode.MESSAGE_INDEX:
-            body = self._stream.read(length)
-            if not _message_index_fits(body):
+        if opcode == Opcode.MESSAGE_INDEX:  # checked, not parsed: a pass in order needs none
+            if not _message_index_fits(self._stream.read(length)):
                 self.skipped.append((_MISFIT | opcode, offset))
-                return None
-            return MessageIndex.read(ReadDataStream(io.BytesIO(body)))
+            return None
         return super()._read_record(opcode, length)
 
 
@@ -283,6 +279,7 @@ class RunLog:
                         elif isinstance(record, Footer):
                             complete = True
                         end = reader.position
+                    end = reader.position  # past the closing magic
                 except (_Damage, *_PARSE_ERRORS) as err:
                     damage = _damage_text(err, reader)
         except OSError as err:
