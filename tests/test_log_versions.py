@@ -9,7 +9,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pyarrow as pa
 import pytest
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
@@ -143,7 +142,7 @@ def test_rerun_mcap_loader_draws_the_poses_where_amr_hil_puts_them(lockstep_log:
             continue
         batch = chunk.to_record_batch()
         names = batch.schema.names
-        times = batch.column("message_log_time").cast(pa.int64()).to_pylist()
+        times = batch.column("message_log_time").cast("int64").to_pylist()
         if "InstancePoses3D:translations" in names:
             xyz = batch.column("InstancePoses3D:translations").to_pylist()
             quat = batch.column("InstancePoses3D:quaternions").to_pylist()

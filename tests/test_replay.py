@@ -241,15 +241,70 @@ def test_plot_writes_readable_pngs(board_file: Path, tmp_path: Path) -> None:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 20_000
 
 
+def _rrd_chunks(rrd: Path, kind: str = "recording") -> dict[str, list[Any]]:
+    """Record batches by entity of the recording (or blueprint) in an .rrd, by rerun's reader."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(rrd)
+    (store,) = reader.recordings() if kind == "recording" else reader.blueprints()
+    out: dict[str, list[Any]] = {}
+    for chunk in reader.stream(store=store):
+        out.setdefault(chunk.entity_path, []).append(chunk.to_record_batch())
+    return out
+
+
+def _column(batches: list[Any], name: str) -> list[Any]:
+    """The values of component ``name``, every row's batch of instances one after the other."""
+    rows = [v for b in batches if name in b.schema.names for v in b.column(name).to_pylist()]
+    return [value for row in rows for value in row]
+
+
 @pytest.mark.slow
-def test_rerun_recording(sim_file: tuple[Path, Any], tmp_path: Path) -> None:
-    file, _ = sim_file
-    rrd = tmp_path / "run.rrd"
-    assert cli_main(["replay", str(file), "--rerun", str(rrd)]) == 0
-    data = rrd.read_bytes()
-    assert data[:4] == b"RRF2"
-    for entity in (b"/world/path/motions", b"/world/truth/pose", b"/controller/speed"):
-        assert entity in data
+def test_rerun_recording(tmp_path: Path) -> None:
+    """REP-103 coordinates (no mirrored y, z up), /events as a TextLog, a view for every
+    entity, a new recording id per export named by the log's file name, the real date."""
+    import rerun as rr
+
+    from amr_hil.replay.rerun_export import VIEW_ORIGINS
+
+    log = tmp_path / "run.mcap"
+    sim = ["sim", "--path", str(PAPER_3_2), "--log", str(log), "--set", "loop.rate_hz=50"]
+    assert cli_main(sim) == 0
+    rrds = [tmp_path / "a" / "run.rrd", tmp_path / "b" / "run.rrd"]
+    for rrd in rrds:
+        assert cli_main(["replay", str(log), "--rerun", str(rrd), "--no-progress"]) == 0
+        assert rrd.read_bytes()[:4] == b"RRF2"
+    from rerun.chunk import RrdReader
+
+    ids = {RrdReader(rrd).recordings()[0].recording_id for rrd in rrds}
+    assert len(ids) == 2  # two exports never merge in one viewer
+    chunks = _rrd_chunks(rrds[0])
+    assert _column(chunks["/__properties"], "RecordingInfo:name") == ["run.mcap"]
+    run = load_run(log, progress=False)
+    # The truth track where the log has it: y not negated, z = 0, in a z-up right-handed frame.
+    positions = _column(chunks["/world/truth/pose"], "Points3D:positions")
+    assert len(positions) == len(run.truth["t"]) > 100
+    assert max(p[1] for p in positions) > 0.5  # the 3.2 path goes to +y
+    for p, x, y in zip(positions, run.truth["x"], run.truth["y"], strict=True):
+        assert p == pytest.approx([x, y, 0.0], abs=1e-6)
+    (xyz,) = _column(chunks["/world"], "ViewCoordinates:xyz")
+    assert bytes(xyz) == bytes(rr.ViewCoordinates.RIGHT_HAND_Z_UP.as_arrow_array().to_pylist()[0])
+    texts = _column(chunks["/events"], "TextLog:text")
+    assert texts[0] == "start t=0.0" and texts[-1].startswith("log_closed ")
+    assert sum(t.startswith("motion_reached ") for t in texts) == 6
+    # The real date on a second timeline: log time = clock.start_unix_ns + run time.
+    batch = chunks["/controller/target"][0]
+    stamps = batch.column("log_time").cast("int64").to_pylist()
+    assert stamps[0] == run.time_origin_ns > 1_700_000_000 * 10**9
+    # Every entity is in some view of the blueprint, and the blueprint has exactly those views.
+    for entity in chunks:
+        if not entity.startswith("/__"):
+            assert any(entity == o or entity.startswith(o + "/") for o in VIEW_ORIGINS), entity
+    views = _rrd_chunks(rrds[0], "blueprint")
+    origins = {o for batches in views.values()
+               for o in _column(batches, "ViewBlueprint:space_origin")}  # fmt: skip
+    assert origins == set(VIEW_ORIGINS)
+    assert "/controller/target" in chunks and "/events" in chunks
 
 
 @pytest.mark.slow

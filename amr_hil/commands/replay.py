@@ -105,6 +105,10 @@ def main(args: argparse.Namespace) -> int:
     overrides = resim_overrides(args)
     if overrides and not args.resim:
         warn("--config/--set only change --resim; the summary uses the log as recorded")
+    if args.rerun is not None or args.spawn:
+        from amr_hil.replay import rerun_export
+
+        rerun_export.require()
     run = load_run(args.log, progress=args.progress, on_warning=warn)
     summary = summarize(run)
     outputs: dict[str, Any] = {"summary": summary.to_dict()}

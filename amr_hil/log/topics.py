@@ -497,16 +497,17 @@ def parse_event_text(text: str) -> dict[str, Any]:
     return out
 
 
-def _level(message: Mapping[str, Any]) -> int:
+def event_level(message: Mapping[str, Any]) -> str:
+    """How bad an event is: 'ERROR' (fault), 'WARNING' (a stop or end for another reason than
+    the path's completion, records dropped) or 'INFO'."""
     kind = message.get("event")
-    reason = message.get("reason")
     if kind == "fault":
-        return int(Log.ERROR)
-    if kind in ("stopping", "end") and reason not in (None, "path_complete"):
-        return int(Log.WARNING)
+        return "ERROR"
+    if kind in ("stopping", "end") and message.get("reason") not in (None, "path_complete"):
+        return "WARNING"
     if kind == "log_closed" and message.get("dropped"):
-        return int(Log.WARNING)
-    return int(Log.INFO)
+        return "WARNING"
+    return "INFO"
 
 
 def _fill_pose(out: Any, pose: Mapping[str, Any]) -> None:
@@ -529,7 +530,8 @@ def encode(topic: str, log_time_ns: int, message: Mapping[str, Any]) -> bytes:
         _fill_pose(pose.pose, message["pose"])
         return bytes(pose.SerializeToString())
     if topic == EVENTS:
-        log = Log(level=_level(message), message=event_text(message), name=LOG_NAME)
+        level = Log.Level.Value(event_level(message))
+        log = Log(level=level, message=event_text(message), name=LOG_NAME)
         log.timestamp.FromNanoseconds(log_time_ns)
         return bytes(log.SerializeToString())
     if topic == PATH:
