@@ -6,7 +6,9 @@ clock, as fast as the host allows.
 
 Exit status: 0 path complete; 1 not complete within ``--duration`` or an internal error; 2 a
 user error (bad argument, config, path, port); 3 link lost; 4 board fault; 130 SIGINT; 143
-SIGTERM; 129 SIGHUP. One line says what happened; a summary follows on stdout.
+SIGTERM; 129 SIGHUP. One line says what happened (stderr; stdout after a completed path); the
+summary goes to stdout, as JSON with ``--json``. A status line on stderr shows the progress, in
+place and fitted to the terminal's width, when stderr is a terminal.
 """
 
 from __future__ import annotations
@@ -17,11 +19,15 @@ import dataclasses
 import gc
 import importlib.resources
 import itertools
+import json
 import math
+import os
 import platform
+import shutil
 import signal
 import sys
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import IO, Any
@@ -104,6 +110,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         f"(default: 1 in lockstep, {REALTIME_TRUTH_EVERY} in real time, 0 on a real board)",
     )
     add_live_arguments(parser, default_choice="foxglove")
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="print the end-of-run summary as JSON on stdout (the status line is on stderr)",
+    )
 
 
 def resolve_path_file(given: Path | None) -> Path:
@@ -137,26 +148,76 @@ def _board_versions(info: Any) -> dict[str, str]:
     return {f"board_{key}": str(value) for key, value in values.items()}
 
 
-class ProgressLine:
-    """One self-overwriting status line on a terminal."""
+STATUS_PERIOD_S = 0.1
+"""The status line is redrawn at most this often (host wall time): lockstep runs are fast."""
 
-    def __init__(self, stream: IO[str]) -> None:
+
+def status_fields(p: Progress) -> list[str]:
+    """The status line's fields, most important first."""
+    phase = "stopping" if p.stopping else f"motion {p.target}/{p.motions - 1}"
+    return [
+        f"t {p.t_s:6.2f} s",
+        phase,
+        f"x {p.pose.x_m:+7.3f} y {p.pose.y_m:+7.3f} m",
+        f"theta {p.pose.theta_rad:+6.3f} rad",
+        f"v {p.v_mps:+5.2f} m/s",
+        f"omega {p.omega_radps:+5.2f} rad/s",
+    ]
+
+
+def status_text(p: Progress, columns: int) -> str:
+    """As many fields as fit in ``columns - 1`` characters (the last column is left free, so the
+    terminal never wraps the line); the first field is cut if even it does not fit."""
+    room = max(1, columns - 1)
+    text = ""
+    for field in status_fields(p):
+        candidate = f"{text}  {field}" if text else field
+        if len(candidate) > room:
+            break
+        text = candidate
+    return text or status_fields(p)[0][:room]
+
+
+class StatusLine:
+    """One status line redrawn in place on a terminal (``\r``, the text, erase to the end of the
+    line), fitted to the terminal's width at every redraw; nothing when ``stream`` is not a tty.
+    The run's output proper (the summary, ``--json``) goes to stdout; this goes to stderr."""
+
+    def __init__(
+        self,
+        stream: IO[str],
+        *,
+        columns: Callable[[], int] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        period_s: float = STATUS_PERIOD_S,
+    ) -> None:
         self.stream = stream
+        self.enabled = stream.isatty()
+        self.columns = columns or self._terminal_columns
+        self.clock = clock
+        self.period_s = period_s
         self.shown = False
+        self._last = -math.inf
+
+    def _terminal_columns(self) -> int:
+        """The width of the terminal ``stream`` is on (stdout may be a pipe meanwhile)."""
+        try:
+            return os.get_terminal_size(self.stream.fileno()).columns
+        except (OSError, ValueError, AttributeError):
+            return shutil.get_terminal_size().columns
 
     def __call__(self, p: Progress) -> None:
-        phase = "stopping" if p.stopping else f"motion {p.target}/{p.motions - 1}"
-        self.stream.write(
-            f"\r  t {p.t_s:6.2f} s  {phase:<12}  x {p.pose.x_m:+7.3f}  y {p.pose.y_m:+7.3f} m  "
-            f"theta {p.pose.theta_rad:+6.3f} rad  v {p.v_mps:+5.2f} m/s  "
-            f"omega {p.omega_radps:+5.2f} rad/s "
-        )
+        now = self.clock()
+        if not self.enabled or now - self._last < self.period_s:
+            return
+        self._last = now
+        self.stream.write(f"\r{status_text(p, self.columns())}\x1b[K")
         self.stream.flush()
         self.shown = True
 
     def clear(self) -> None:
         if self.shown:
-            self.stream.write("\r\x1b[2K")
+            self.stream.write("\r\x1b[K")
             self.stream.flush()
             self.shown = False
 
@@ -212,6 +273,57 @@ def format_summary(
         lines.append(f"  {watchdog_line(config)}")
     lines.append(f"  log {log_file}: {log_info}")
     return "\n".join(lines)
+
+
+def summary_dict(
+    result: LoopResult,
+    stop: Stop,
+    path: MotionPath,
+    target: Target,
+    log_file: Path,
+    log: dict[str, Any],
+) -> dict[str, Any]:
+    """``run --json``: the end-of-run summary as plain values (units in the key names)."""
+    last = path.motions[-1]
+
+    def pose(p: Any) -> dict[str, float] | None:
+        if p is None:
+            return None
+        return {
+            "x_m": p.x_m,
+            "y_m": p.y_m,
+            "theta_rad": p.theta_rad,
+            "distance_to_last_motion_m": math.hypot(p.x_m - last.x_m, p.y_m - last.y_m),
+            "heading_error_rad": math.remainder(p.theta_rad - last.theta_rad, 2 * math.pi),
+        }
+
+    timing = result.timing
+    spreads = ("jitter", "compute_wall", "round_trip_wall")
+    return {
+        "board": target.description,
+        "ended": stop.reason.label,
+        "message": stop.message,
+        "exit_status": stop.reason.exit_status,
+        "motions_reached": result.targets_reached,
+        "motions": len(path.motions) - 1,
+        "path_complete": result.path_complete,
+        "run_time_s": result.t_s,
+        "cycles": result.cycles,
+        "distance_m": result.distance_m,
+        "motors_off": result.motors_off,
+        "odometry": pose(result.odom_pose),
+        "truth": pose(result.truth_pose),
+        "timing": {
+            "rate_hz": 1.0 / timing.nominal_period_s,
+            "deadline_misses": timing.deadline_misses,
+            "skipped_slots": timing.skipped_slots,
+            **{
+                f"{name}_s": dataclasses.asdict(getattr(timing, name))
+                for name in spreads
+            },
+        },
+        "log": {"file": str(log_file), **log},
+    }
 
 
 def _close_log(writer: RunLogWriter) -> Exception | None:
@@ -282,7 +394,8 @@ def main(args: argparse.Namespace) -> int:
     started = datetime.now(UTC)
     log_file = args.log if args.log is not None else default_log_file(config, started)
     request = StopRequest()
-    progress = ProgressLine(sys.stdout) if sys.stdout.isatty() else None
+    status = StatusLine(sys.stderr)
+    progress = status if status.enabled else None
     live = LiveSession.from_args(
         args,
         motions=[(m.x_m, m.y_m, m.theta_rad) for m in path.motions],
@@ -328,10 +441,10 @@ def main(args: argparse.Namespace) -> int:
                 with realtime_tuning(target.realtime):
                     result = loop.run()
             finally:
-                if progress is not None:
-                    progress.clear()
+                status.clear()
             log_failure = _close_log(writer)
             log_info = f"{writer.written} messages, {writer.dropped} dropped"
+            log_counts = {"messages": writer.written, "dropped": writer.dropped}
         # The live session closed after the board (contextlib.closing): its flush may take
         # seconds, and a lockstep link must not sit idle that long before the board's stop.
         if live is not None:
@@ -348,12 +461,27 @@ def main(args: argparse.Namespace) -> int:
         if stop.reason is StopReason.PATH_COMPLETE:
             message = f"path complete, but the run log failed ({log_failure})"
             stop = Stop(StopReason.EXCEPTION, message)
-    print(format_summary(result, path, target, log_file, log_info, config))
-    for line in live_lines:
-        print(f"  {line}")
-    done = stop.reason is StopReason.PATH_COMPLETE
+    if args.json:
+        log_counts["failure"] = None if log_failure is None else str(log_failure)
+        summary = summary_dict(result, stop, path, target, log_file, log_counts)
+        summary["live"] = live_lines
+        print(json.dumps(_finite(summary), indent=2, allow_nan=False))
+    else:
+        print(format_summary(result, path, target, log_file, log_info, config))
+        for line in live_lines:
+            print(f"  {line}")
+    done = stop.reason is StopReason.PATH_COMPLETE and not args.json
     print(f"amr-hil run: {stop.message}", file=sys.stdout if done else sys.stderr)
     return stop.reason.exit_status
+
+
+def _finite(value: Any) -> Any:
+    """``value`` with every non-finite float (a spread of no cycles is NaN) as None: JSON."""
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 __all__ = ["add_arguments", "main"]
