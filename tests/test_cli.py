@@ -99,3 +99,20 @@ def test_commands_on_the_emulated_board_get_one_blas_thread() -> None:
     )
     assert _fresh(code.format("emulate")) == "1"
     assert _fresh(code.format("replay")) == "None"
+
+
+def test_the_figures_leave_the_matplotlib_backend_alone(tmp_path: Path) -> None:
+    """No backend is forced on import or use: the figures draw on their own canvas."""
+    code = (
+        "import matplotlib\n"
+        "from amr_hil.replay import figures\n"
+        "fig = figures.Figure()\n"
+        "fig.subplots().plot([0, 1])\n"
+        f"figures._save(fig, __import__('pathlib').Path({str(tmp_path / 'a.png')!r}))\n"
+        "print(matplotlib.get_backend(), matplotlib.rcParams['backend'])\n"
+    )
+    env = {**os.environ, "MPLBACKEND": "svg"}
+    done = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, check=True,
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert done.stdout.split() == ["svg", "svg"]
+    assert (tmp_path / "a.png").read_bytes()[:4] == b"\x89PNG"

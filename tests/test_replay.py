@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -231,14 +232,81 @@ def test_truncated_log_replays_with_a_warning(
     assert summary["ended"].startswith("log ends early")
 
 
+def _png_dpi(file: Path) -> float:
+    data = file.read_bytes()
+    i = data.index(b"pHYs")
+    per_m_x, per_m_y, unit = struct.unpack(">IIB", data[i + 4 : i + 13])
+    assert unit == 1 and per_m_x == per_m_y  # pixels per metre, square
+    return per_m_x * 0.0254
+
+
 @pytest.mark.slow
-def test_plot_writes_readable_pngs(board_file: Path, tmp_path: Path) -> None:
+def test_plot_writes_readable_pngs_at_150_dpi(board_file: Path, tmp_path: Path) -> None:
     out = tmp_path / "figs"
     assert cli_main(["replay", str(board_file), "--plot", str(out)]) == 0
     names = sorted(p.name for p in out.iterdir())
     assert names == ["errors.png", "heading.png", "speeds.png", "trajectory.png", "wheels.png"]
     for p in out.iterdir():
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 20_000
+        assert _png_dpi(p) == pytest.approx(150, abs=0.1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("fmt", "magic"), [("svg", b"<?xml"), ("pdf", b"%PDF")])
+def test_plot_format_svg_and_pdf(board_file: Path, tmp_path: Path, fmt: str, magic: bytes) -> None:
+    out = tmp_path / fmt
+    args = ["replay", str(board_file), "--plot", str(out), "--plot-format", fmt, "--no-progress"]
+    assert cli_main(args) == 0
+    files = sorted(out.iterdir())
+    assert [p.name for p in files] == [f"{n}.{fmt}" for n in
+                                       ("errors", "heading", "speeds", "trajectory", "wheels")]
+    for p in files:
+        assert p.read_bytes()[:5].startswith(magic[:4])
+
+
+@pytest.mark.slow
+def test_every_pair_drawn_together_is_told_apart_and_named(
+    board_file: Path, sim_file: tuple[Path, Any], monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """In every axes, no two named lines share colour and style; every legend entry says what
+    its line is (with several runs, which run too); nothing is drawn outside the figure."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from amr_hil.replay import figures
+
+    drawn: list[Any] = []
+
+    def keep(fig: Any, file: Path) -> Path:
+        drawn.append(fig)
+        return file
+
+    monkeypatch.setattr(figures, "_save", keep)
+    for runs in ([load_run(board_file)], [load_run(board_file), load_run(sim_file[0])]):
+        drawn.clear()
+        figures.write_figures(runs, tmp_path / "figs")
+        assert len(drawn) == 5
+        stems = {Path(r.file).stem for r in runs} | {Path(r.file).name for r in runs}
+        for fig in drawn:
+            canvas = FigureCanvasAgg(fig)
+            canvas.draw()  # constrained layout, then the extents below
+            renderer = canvas.get_renderer()
+            box = fig.bbox
+            for ax in fig.axes:
+                lines = [ln for ln in ax.get_lines() if not ln.get_label().startswith("_")]
+                looks = [(ln.get_color(), ln.get_linestyle()) for ln in lines]
+                assert len(set(looks)) == len(looks), [ln.get_label() for ln in lines]
+                legend = ax.get_legend()
+                for text in [] if legend is None else legend.get_texts():
+                    label = text.get_text()
+                    assert label not in stems and len(label) > 3, label
+                    if len(runs) > 1 and label != "motion reached" and not label.startswith(
+                        "motion"
+                    ):
+                        assert any(label.startswith(f"{Path(r.file).name}: ") for r in runs)
+                # The axes with its labels, ticks, annotations and legend: inside the figure.
+                extent = ax.get_tightbbox(renderer)
+                assert box.x0 - 1 <= extent.x0 and extent.x1 <= box.x1 + 1, ax.get_title()
+                assert box.y0 - 1 <= extent.y0 and extent.y1 <= box.y1 + 1, ax.get_title()
 
 
 def _rrd_chunks(rrd: Path, kind: str = "recording") -> dict[str, list[Any]]:

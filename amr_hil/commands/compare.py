@@ -8,7 +8,7 @@ import json
 import math
 from pathlib import Path
 
-from amr_hil.commands.replay import warn
+from amr_hil.commands.replay import add_plot_format, warn
 from amr_hil.replay.compare import compare_runs, format_comparison
 from amr_hil.replay.data import load_run
 from amr_hil.replay.summary import summarize
@@ -17,7 +17,8 @@ from amr_hil.replay.twin import format_twin, twin_check
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("logs", type=Path, nargs="+", metavar="LOG", help="two or more logs")
-    parser.add_argument("--plot", type=Path, metavar="DIR", help="write overlaid PNG figures")
+    parser.add_argument("--plot", type=Path, metavar="DIR", help="write overlaid figures")
+    add_plot_format(parser)
     parser.add_argument("--json", action="store_true", help="print the comparison as JSON")
     parser.add_argument(
         "--window", type=float, default=0.5, metavar="S",
@@ -44,7 +45,7 @@ def main(args: argparse.Namespace) -> int:
     if args.plot is not None:
         from amr_hil.replay.figures import write_figures
 
-        figures = [str(p) for p in write_figures(runs, args.plot)]
+        figures = [str(p) for p in write_figures(runs, args.plot, args.plot_format)]
     if args.json:
         out = {
             "runs": [summarize(r).to_dict() for r in runs],

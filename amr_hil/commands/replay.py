@@ -25,7 +25,8 @@ from amr_hil.replay.summary import format_summary, summarize
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("log", type=Path, help="MCAP run log (from `amr-hil sim` or `run`)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
-    parser.add_argument("--plot", type=Path, metavar="DIR", help="write PNG figures into DIR")
+    parser.add_argument("--plot", type=Path, metavar="DIR", help="write the figures into DIR")
+    add_plot_format(parser)
     parser.add_argument("--rerun", type=Path, metavar="FILE.rrd", help="write a rerun recording")
     parser.add_argument("--spawn", action="store_true", help="open the run in a rerun viewer")
     parser.add_argument(
@@ -84,6 +85,19 @@ def live_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+PLOT_FORMATS = ("png", "svg", "pdf")
+
+
+def add_plot_format(parser: argparse.ArgumentParser) -> None:
+    """``--plot-format png|svg|pdf`` (PNG at 150 dpi; the others are vector)."""
+    parser.add_argument(
+        "--plot-format",
+        choices=PLOT_FORMATS,
+        default="png",
+        help="file format of the --plot figures (default png, 150 dpi)",
+    )
+
+
 def warn(text: str) -> None:
     print(f"amr-hil: warning: {text}", file=sys.stderr)
 
@@ -115,7 +129,8 @@ def main(args: argparse.Namespace) -> int:
     if args.plot is not None:
         from amr_hil.replay.figures import write_figures
 
-        outputs["figures"] = [str(p) for p in write_figures([run], args.plot)]
+        figures = write_figures([run], args.plot, args.plot_format)
+        outputs["figures"] = [str(p) for p in figures]
     if args.rerun is not None or args.spawn:
         from amr_hil.replay.rerun_export import export
 
