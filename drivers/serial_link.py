@@ -25,6 +25,11 @@ from amr_hil_drivers.protocol import (
     encode_frame,
 )
 
+AMRSIM_HANDLER_PACKAGE = "amr_hil_firmware_sim.urlhandler"
+"""Where the emulator's pyserial URL handler ``amrsim://`` lives (``protocol_amrsim``)."""
+AMRSIM_HANDLER_LINE = f'serial.protocol_handler_packages.append("{AMRSIM_HANDLER_PACKAGE}")'
+"""The one line that lets ``serial.serial_for_url`` open ``amrsim://NAME`` in any program."""
+
 
 def _open_error(url: str, err: BaseException) -> PortOpenError:
     text = str(err)
@@ -47,10 +52,15 @@ def _open_error(url: str, err: BaseException) -> PortOpenError:
         )
     elif url.lower().startswith("amrsim:"):
         hint = (
-            "amrsim://NAME names an in-process lockstep board registered by this program "
-            "(amr-hil --lockstep); for the emulator in another process use the pty path that "
-            "amr-hil emulate --pty prints"
+            "amrsim://NAME names an in-process lockstep board registered by this program: "
+            "amr-hil run/check --lockstep [--port amrsim://NAME]; for the emulator in another "
+            "process use the pty path that amr-hil emulate --pty prints"
         )
+        if "not known" in text:  # pyserial has no entry points: the handler is registered by hand
+            hint += (
+                f"; a program of its own registers pyserial's handler with {AMRSIM_HANDLER_LINE} "
+                "(amr_hil_firmware_sim's LockstepBoard(settings).register(NAME) does it too)"
+            )
     else:
         hint = (
             "check the URL (pyserial URLs: /dev/ttyUSB0, /dev/pts/N, loop://, "

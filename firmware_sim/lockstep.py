@@ -68,12 +68,12 @@ from typing import ClassVar
 import serial
 
 from amr_hil_drivers.clock import VirtualClock
+from amr_hil_drivers.serial_link import AMRSIM_HANDLER_PACKAGE as URL_HANDLER_PACKAGE
 from amr_hil_firmware_sim.errors import EmulatorError
 from amr_hil_firmware_sim.firmwares import make_firmware
 from amr_hil_firmware_sim.settings import EmulatorSettings
 from amr_hil_firmware_sim.world import EmulatedWorld
 
-URL_HANDLER_PACKAGE = "amr_hil_firmware_sim.urlhandler"
 SERIAL_BITS_PER_BYTE = 10
 """8N1: start bit, 8 data bits, stop bit."""
 CAN_FRAME_OVERHEAD_BITS = 47
@@ -87,7 +87,11 @@ class LockstepError(EmulatorError, LookupError):
 
 
 def install_url_handler() -> None:
-    """Let ``serial.serial_for_url("amrsim://NAME")`` find ``amr_hil_firmware_sim.urlhandler``."""
+    """Let ``serial.serial_for_url("amrsim://NAME")`` find ``amr_hil_firmware_sim.urlhandler``.
+
+    pyserial has no entry points for URL handlers: this is the one line
+    ``amr_hil_drivers.serial_link.AMRSIM_HANDLER_LINE``, which a program that opens
+    ``amrsim://`` without this module can run itself."""
     if URL_HANDLER_PACKAGE not in serial.protocol_handler_packages:
         serial.protocol_handler_packages.append(URL_HANDLER_PACKAGE)
 

@@ -18,7 +18,7 @@ import pytest
 
 from amr_hil.cli import COMMANDS, build_parser
 from amr_hil.config import SECTIONS, Config, load_config
-from amr_hil.log.topics import SCHEMAS, schema_name
+from amr_hil.log.topics import SCHEMAS, message_encoding, schema_name
 from amr_hil.safety import StopReason
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -156,12 +156,15 @@ def test_every_file_in_the_architecture_tree_exists() -> None:
 
 
 def test_the_topic_table_matches_the_schemas() -> None:
-    rows = re.findall(r"^\| (`/[^|]+) \| `([\w.]+)` \|", _text("docs/replay.md"), flags=re.M)
+    rows = re.findall(r"^\| (`/[^|]+) \| `([\w.]+)` \| (\w+) \|", _text("docs/replay.md"),
+                      flags=re.M)  # fmt: skip
     documented = {}
-    for topics, schema in rows:
+    for topics, schema, encoding in rows:
         for topic in re.findall(r"`(/[\w/]+)`", topics):
-            documented[topic] = schema
-    assert documented == {topic: schema_name(topic) for topic in SCHEMAS}
+            documented[topic] = (schema, encoding.lower())
+    assert documented == {
+        topic: (schema_name(topic), message_encoding(topic)) for topic in SCHEMAS
+    }
 
 
 def test_the_exit_status_table_matches_the_stop_reasons() -> None:
