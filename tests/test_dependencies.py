@@ -7,7 +7,7 @@ import ast
 import subprocess
 import sys
 import tomllib
-from importlib.metadata import packages_distributions
+from importlib.metadata import distributions, packages_distributions
 from pathlib import Path
 
 import pytest
@@ -42,11 +42,21 @@ def _imported_top_levels() -> set[str]:
     return names - set(sys.stdlib_module_names) - OURS
 
 
+def _owners_by_files(module: str) -> set[str]:
+    """Distributions that install ``module/__init__.py`` somewhere (rerun-sdk puts its package
+    under rerun_sdk/ with a .pth file, which ``packages_distributions`` does not see)."""
+    return {
+        canonicalize_name(d.metadata["Name"])
+        for d in distributions()
+        if any(str(f).endswith(f"{module}/__init__.py") for f in d.files or ())
+    }
+
+
 def test_every_imported_library_is_declared() -> None:
     declared = _requirements()
     dists = packages_distributions()
     for module in sorted(_imported_top_levels()):
-        owners = {canonicalize_name(d) for d in dists.get(module, [])}
+        owners = {canonicalize_name(d) for d in dists.get(module, [])} or _owners_by_files(module)
         assert owners & declared.keys(), f"{module} (from {owners or '?'}) is not declared"
     for name in ("zstandard", "lz4", "protobuf", "foxglove-schemas-protobuf",
                  "mcap-protobuf-support"):  # fmt: skip
