@@ -81,6 +81,7 @@ def test_a_command_help_imports_that_command_module_only() -> None:
     assert _fresh(code).split() == ["amr_hil.commands.replay"]
 
 
+@pytest.mark.slow
 def test_importing_amr_hil_leaves_the_environment_alone() -> None:
     code = (
         "import os, amr_hil.loop, amr_hil.replay.figures\n"
@@ -101,6 +102,7 @@ def test_commands_on_the_emulated_board_get_one_blas_thread() -> None:
     assert _fresh(code.format("replay")) == "None"
 
 
+@pytest.mark.slow
 def test_the_figures_leave_the_matplotlib_backend_alone(tmp_path: Path) -> None:
     """No backend is forced on import or use: the figures draw on their own canvas."""
     code = (

@@ -23,6 +23,7 @@ from amr_hil.replay.resim import resimulate
 from amr_hil.replay.summary import summarize
 
 ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow  # lockstep runs in subprocesses, rerun's importer
 DATA = Path(__file__).resolve().parent / "data"
 
 

@@ -102,6 +102,7 @@ def _run_on_pty(columns: int, *extra: str, tmp_path: Path) -> tuple[int, str, st
     return proc.wait(timeout=60), out, b"".join(chunks).decode()
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("columns", [80, 50])
 def test_status_line_stays_on_one_line_of_the_terminal(columns: int, tmp_path: Path) -> None:
     status, out, err = _run_on_pty(columns, tmp_path=tmp_path)
@@ -120,6 +121,7 @@ def test_status_line_stays_on_one_line_of_the_terminal(columns: int, tmp_path: P
     assert "\r" not in out and "t   " not in out  # the summary is plain text on stdout
 
 
+@pytest.mark.realtime
 def test_no_status_line_off_a_terminal_and_json_on_stdout(tmp_path: Path) -> None:
     done = subprocess.run(
         [sys.executable, "-m", "amr_hil", "run", "--lockstep", "--path", str(PATH_3_1), "--log",

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from amr_hil_drivers.serial_link import AMRSIM_HANDLER_LINE
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,6 +34,7 @@ def test_the_registration_line_is_all_a_fresh_python_needs() -> None:
     assert after.startswith("UnknownBoardError amrsim://nobody: no lockstep board registered")
 
 
+@pytest.mark.realtime
 def test_amr_hil_says_the_line_when_the_handler_is_not_registered() -> None:
     done = subprocess.run(
         [sys.executable, "-m", "amr_hil", "run", "--port", "amrsim://x", "--duration", "1"],
