@@ -29,11 +29,13 @@ DATA = Path(__file__).resolve().parent / "data"
 
 @pytest.fixture(scope="module")
 def lockstep_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A version 2 log: the 3.2 path, lockstep, stopped after 3 s."""
+    """A version 2 log: the 3.2 path, lockstep, stopped after 3 s, in the limits mode the
+    version 1 logs were written in (``limits.mode = "scale"``, the only one then)."""
     file = tmp_path_factory.mktemp("v2") / "run.mcap"
     done = subprocess.run(
         [sys.executable, "-m", "amr_hil", "run", "--lockstep", "--duration", "3", "--log",
-         str(file)], cwd=ROOT, capture_output=True, text=True, timeout=300,
+         str(file), "--set", "limits.mode=scale"], cwd=ROOT, capture_output=True, text=True,
+        timeout=300,
     )  # fmt: skip
     assert done.returncode == 1, done.stderr  # not completed within --duration: exit 1
     return file

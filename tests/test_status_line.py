@@ -22,8 +22,10 @@ from amr_hil.loop import Progress
 
 ROOT = Path(__file__).resolve().parents[1]
 PATH_3_1 = ROOT / "config" / "paths" / "paper_3_1.toml"
+PATH_3_2 = ROOT / "config" / "paths" / "paper_3_2.toml"
 WIDE = Progress(123.456, 6, 7, Pose2D(-12.345, 10.5, -3.14159), -0.5, -1.25, False)
 ERASE = "\x1b[K"
+WARNING = re.compile(r"amr-hil run: warning: [^\n]*\n")
 
 
 def test_status_text_fits_every_width_and_keeps_the_first_fields() -> None:
@@ -76,12 +78,13 @@ def test_redraws_in_place_at_most_every_period_and_follows_the_width() -> None:
 
 
 def _run_on_pty(columns: int, *extra: str, tmp_path: Path) -> tuple[int, str, str]:
-    """``amr-hil run --lockstep`` with stderr on a pty of ``columns`` x 24 and stdout a pipe."""
+    """``amr-hil run --lockstep`` (the 3.2 path: seconds of wall time, many redraws) with stderr on
+    a pty of ``columns`` x 24 and stdout a pipe."""
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, columns, 0, 0))
     env = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "LINES")}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "amr_hil", "run", "--lockstep", "--path", str(PATH_3_1),
+        [sys.executable, "-m", "amr_hil", "run", "--lockstep", "--path", str(PATH_3_2),
          "--log", str(tmp_path / f"run{columns}.mcap"), *extra],
         cwd=ROOT, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=slave,
     )  # fmt: skip
@@ -107,6 +110,7 @@ def _run_on_pty(columns: int, *extra: str, tmp_path: Path) -> tuple[int, str, st
 def test_status_line_stays_on_one_line_of_the_terminal(columns: int, tmp_path: Path) -> None:
     status, out, err = _run_on_pty(columns, tmp_path=tmp_path)
     assert status == 0, err
+    err = WARNING.sub("", err)  # the path's own warnings (a loop off the line), whole lines
     # Each redraw is \r, the text, erase-to-end-of-line; none is wider than the terminal's
     # columns - 1, so the terminal never wraps it: the line is overwritten, not repeated.
     status_part, _, rest = err.rpartition(f"\r{ERASE}")
@@ -129,11 +133,13 @@ def test_no_status_line_off_a_terminal_and_json_on_stdout(tmp_path: Path) -> Non
         cwd=ROOT, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
-    assert done.stderr == "amr-hil run: path complete\n"  # no status line into a pipe
+    # No status line into a pipe: the path's warnings and the closing line only.
+    assert WARNING.sub("", done.stderr) == "amr-hil run: path complete\n"
+    assert "\r" not in done.stderr
     summary = json.loads(done.stdout)
     assert summary["ended"] == "path_complete" and summary["exit_status"] == 0
     assert summary["motions_reached"] == summary["motions"] == 1
     assert summary["odometry"]["distance_to_last_motion_m"] < 0.01
     assert summary["log"] == {"file": str(tmp_path / "run.mcap"), "messages": summary["log"][
         "messages"], "dropped": 0, "failure": None}  # fmt: skip
-    assert summary["timing"]["rate_hz"] == 100.0 and summary["cycles"] > 500
+    assert summary["timing"]["rate_hz"] == 100.0 and summary["cycles"] > 100

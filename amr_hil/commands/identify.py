@@ -21,6 +21,7 @@ import argparse
 import dataclasses
 import math
 import sys
+import time
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -170,13 +171,12 @@ def record_wheel(
         sums.append(rdsum)
         if log is not None:
             t_s = t_offset_s + k * period_s
-            t_ns = round(t_s * 1e9)
-            log.write(topics.WHEELS_COMMAND, t_ns, {"t": t_s, "v_left_mps": left,
-                                                    "v_right_mps": right})  # fmt: skip
-            log.write(topics.WHEELS_ENCODER, t_ns, {
-                "t": t_s, "left_counts": reply.left_counts, "right_counts": reply.right_counts,
-                "board_time_us": reply.board_time_us, f"{side}_rdsum": rdsum,
-            })  # fmt: skip
+            t_ns = log.time_origin_ns + round(t_s * 1e9)
+            log.write(topics.WHEELS_COMMAND, t_ns, topics.wheels_command(t_s, left, right))
+            encoder = topics.wheels_encoder(
+                t_s, reply.left_counts, reply.right_counts, reply.board_time_us
+            )
+            log.write(topics.WHEELS_ENCODER, t_ns, encoder | {f"{side}_rdsum": rdsum})
         if k == check_at:
             _check_moved(side, axis, segments[1], sign * counts[-1], units.counts_per_m, period_s)
         deadline += period_s
@@ -276,6 +276,7 @@ def main(args: argparse.Namespace) -> int:
                           "started_utc": datetime.now(UTC).isoformat()},
                 threaded=target.realtime,
             )  # fmt: skip
+            log.set_time_origin(time.time_ns())  # log times: Unix, this wall time + run time
         try:
             for i, side in enumerate(sides):
                 seconds = len(speeds_of(segments)) / config.loop.rate_hz

@@ -192,6 +192,11 @@ class RunLogWriter:
         return "; nothing was kept"
 
     @property
+    def time_origin_ns(self) -> int:
+        """The Unix time [ns] of run-clock 0 given to ``set_time_origin`` (0 until then)."""
+        return self._origin_ns
+
+    @property
     def dropped(self) -> int:
         """Records dropped because the queue was full."""
         return self._dropped
