@@ -60,15 +60,20 @@ def test_version_1_logs_replay_and_resimulate(name: str, source: str) -> None:
 
 
 def test_version_2_log_reads_like_version_1(lockstep_log: Path) -> None:
-    """The same run on both versions: same poses, controller records and events by run time."""
+    """The same run in both versions reads into the same columns on the run clock: the
+    cycles' times, the record counts and the events agree, and the poses are the same to well
+    under a millimetre (the board run itself changed a little since the version 1 logs were
+    written: issue 12 stamps /truth at its sample's board time and adds a set-up request)."""
     old, new = (load_run(f, progress=False) for f in (DATA / "v1_lockstep.mcap", lockstep_log))
+    assert list(old.odom["t"]) == list(new.odom["t"]) and len(old.odom["t"]) > 250
+    assert list(old.controller["t"]) == list(new.controller["t"])
+    assert len(old.truth["t"]) == len(new.truth["t"])
     for track in ("truth", "odom"):
-        for column in ("t", "x", "y", "theta"):
-            a, b = getattr(old, track)[column], getattr(new, track)[column]
-            assert len(a) == len(b) > 250
-            assert list(a) == list(b), (track, column)
+        for column in ("x", "y", "theta"):
+            gap = abs(getattr(old, track)[column] - getattr(new, track)[column]).max()
+            assert gap < 1e-4, (track, column, gap)
     assert [e["event"] for e in old.events] == [e["event"] for e in new.events]
-    assert list(old.controller["omega"]) == list(new.controller["omega"])
+    assert old.time_origin_ns == 0 and new.time_origin_ns > 1_700_000_000 * 10**9
     result = resimulate(lockstep_log, progress=False)
     assert result.identical and result.steps > 290, result.describe()
 
