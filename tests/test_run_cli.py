@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from helpers.paths import ROOT, SHORT_PATH
 from helpers import problems
+from helpers.paths import ROOT, SHORT_PATH
 from helpers.processes import tagged_emulators
 
 from amr_hil.cli import main
