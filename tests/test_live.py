@@ -26,6 +26,7 @@ import pytest
 
 pytest.importorskip("websockets")
 from helpers.paths import ROOT, SHORT_PATH
+from helpers.rrd import column, rrd_chunks
 from mcap.reader import make_reader
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import ClientConnection, connect
@@ -39,6 +40,7 @@ from amr_hil.log import topics as T
 from amr_hil.log.writer import ChannelInfo
 
 SUBPROTOCOL = "foxglove.sdk.v1"
+_EARLY_STDERR: dict[int, list[str]] = {}
 URL_LINE = re.compile(r"live: Foxglove WebSocket server on ws://([\d.]+):(\d+)")
 # A patient watchdog: a loaded box can stall the real-time emulator past the default 0.2 s.
 PATIENT = ["--set", "board.watchdog_s=0.5", "--set", "board.reply_timeout_s=0.1"]
@@ -57,15 +59,18 @@ def _host(*args: str) -> Iterator[tuple[subprocess.Popen, str, int]]:
         cwd=ROOT,
         env=env,
     )
+    early: list[str] = []  # stderr read up to the address line, given back by _finish
+    _EARLY_STDERR[proc.pid] = early
     try:
-        assert proc.stdout is not None
-        for line in proc.stdout:
+        assert proc.stderr is not None
+        for line in proc.stderr:  # the address goes to stderr: stdout is the run's summary
+            early.append(line)
             found = URL_LINE.search(line)
             if found:
                 yield proc, found.group(1), int(found.group(2))
                 break
         else:
-            pytest.fail(f"no live server line; stderr: {proc.stderr.read() if proc.stderr else ''}")
+            pytest.fail(f"no live server line; stderr: {''.join(early)}")
     finally:
         try:
             proc.wait(timeout=60)
@@ -75,8 +80,13 @@ def _host(*args: str) -> Iterator[tuple[subprocess.Popen, str, int]]:
 
 
 def _finish(proc: subprocess.Popen) -> tuple[str, str]:
-    out, err = proc.communicate(timeout=60)
-    return out, err
+    """stdout and the whole of stderr (with the lines ``_host`` read before the address)."""
+    assert proc.stdout is not None and proc.stderr is not None
+    # Read through the file objects, not communicate(): _host's line reads buffered some of
+    # stderr in its TextIOWrapper, which communicate's raw reads would skip.
+    proc.wait(timeout=60)
+    out, err = proc.stdout.read(), proc.stderr.read()
+    return out, "".join(_EARLY_STDERR.pop(proc.pid, [])) + err
 
 
 def _ws(host: str, port: int, **kwargs: Any) -> ClientConnection:
@@ -364,6 +374,20 @@ def test_a_busy_port_is_one_line_and_exit_2(
     assert len(err) == 1 and f"cannot listen on 127.0.0.1:{port}" in err[0], err
 
 
+def test_run_json_with_live_keeps_stdout_pure_json(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path_file = tmp_path / "short.toml"
+    path_file.write_text(SHORT_PATH)
+    status = main(["run", "--lockstep", "--json", "--live", "--live-port", "0", "--path",
+                   str(path_file), "--log", str(tmp_path / "x.mcap")])  # fmt: skip
+    captured = capsys.readouterr()
+    assert status == 0, captured.err
+    summary = json.loads(captured.out)  # the address and the live lines are not in it
+    assert isinstance(summary, dict) and summary
+    assert URL_LINE.search(captured.err)
+
+
 @pytest.mark.realtime
 def test_replay_live_serves_the_recorded_run_from_its_start(tmp_path: Path) -> None:
     path_file = tmp_path / "short.toml"
@@ -413,11 +437,14 @@ def _free_port() -> int:
 
 @pytest.mark.realtime
 def test_live_rerun_streams_every_pose_to_a_rerun_viewer(tmp_path: Path) -> None:
+    import rerun as rr
+
     rerun = Path(sys.executable).with_name("rerun")
     if not rerun.exists():
         pytest.skip("the rerun binary of rerun-sdk is not installed beside this interpreter")
-    path_file = tmp_path / "short.toml"
-    path_file.write_text(SHORT_PATH)
+    path_file = tmp_path / "left.toml"  # ends 0.2 m to the left (+y): a mirrored y shows
+    path_file.write_text(SHORT_PATH.replace("x = 0.3\ny = 0.0\ntheta = 0.0",
+                                            "x = 0.3\ny = 0.2\ntheta = 0.6"))  # fmt: skip
     port = _free_port()
     saved = tmp_path / "viewer.rrd"
     # rerun's own gRPC server, headless: it writes what the SDK streams to it into a file.
@@ -442,6 +469,16 @@ def test_live_rerun_streams_every_pose_to_a_rerun_viewer(tmp_path: Path) -> None
     assert rows["/world/odom/pose"] == len(log.read_all([T.ODOM]))
     assert rows["/controller/errors/a"] == len(log.read_all([T.CONTROLLER]))
     assert rows["/world/path/motions"] == 1  # static: the path, once
+    # What the viewer got is in the log's own REP-103 frame: y as logged (never negated), z = 0.
+    chunks = rrd_chunks(saved)
+    shown = column(chunks["/world/odom/pose"], "Points3D:positions")
+    logged = [pose_from_message(m.data) for m in log.read_all([T.ODOM])]
+    assert len(shown) == len(logged)
+    for (x, y, z), pose in zip(sorted(shown), sorted(logged), strict=True):
+        assert (x, y, z) == pytest.approx((pose[0], pose[1], 0.0), abs=1e-5)
+    assert max(p[1] for p in shown) > 0.1  # the path goes to +y
+    (xyz,) = column(chunks["/world"], "ViewCoordinates:xyz")
+    assert bytes(xyz) == bytes(rr.ViewCoordinates.RIGHT_HAND_Z_UP.as_arrow_array().to_pylist()[0])
 
 
 def _layout_topics(node: Any) -> set[str]:

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 from helpers.raw_log import raw_messages
+from helpers.rrd import column, rrd_chunks
 from mcap.writer import Writer
 
 from amr_hil import odometry
@@ -309,24 +310,6 @@ def test_every_pair_drawn_together_is_told_apart_and_named(
                 assert box.y0 - 1 <= extent.y0 and extent.y1 <= box.y1 + 1, ax.get_title()
 
 
-def _rrd_chunks(rrd: Path, kind: str = "recording") -> dict[str, list[Any]]:
-    """Record batches by entity of the recording (or blueprint) in an .rrd, by rerun's reader."""
-    from rerun.chunk import RrdReader
-
-    reader = RrdReader(rrd)
-    (store,) = reader.recordings() if kind == "recording" else reader.blueprints()
-    out: dict[str, list[Any]] = {}
-    for chunk in reader.stream(store=store):
-        out.setdefault(chunk.entity_path, []).append(chunk.to_record_batch())
-    return out
-
-
-def _column(batches: list[Any], name: str) -> list[Any]:
-    """The values of component ``name``, every row's batch of instances one after the other."""
-    rows = [v for b in batches if name in b.schema.names for v in b.column(name).to_pylist()]
-    return [value for row in rows for value in row]
-
-
 @pytest.mark.slow
 def test_rerun_recording(tmp_path: Path) -> None:
     """REP-103 coordinates (no mirrored y, z up), /events as a TextLog, a view for every
@@ -346,18 +329,18 @@ def test_rerun_recording(tmp_path: Path) -> None:
 
     ids = {RrdReader(rrd).recordings()[0].recording_id for rrd in rrds}
     assert len(ids) == 2  # two exports never merge in one viewer
-    chunks = _rrd_chunks(rrds[0])
-    assert _column(chunks["/__properties"], "RecordingInfo:name") == ["run.mcap"]
+    chunks = rrd_chunks(rrds[0])
+    assert column(chunks["/__properties"], "RecordingInfo:name") == ["run.mcap"]
     run = load_run(log, progress=False)
     # The truth track where the log has it: y not negated, z = 0, in a z-up right-handed frame.
-    positions = _column(chunks["/world/truth/pose"], "Points3D:positions")
+    positions = column(chunks["/world/truth/pose"], "Points3D:positions")
     assert len(positions) == len(run.truth["t"]) > 100
     assert max(p[1] for p in positions) > 0.5  # the 3.2 path goes to +y
     for p, x, y in zip(positions, run.truth["x"], run.truth["y"], strict=True):
         assert p == pytest.approx([x, y, 0.0], abs=1e-6)
-    (xyz,) = _column(chunks["/world"], "ViewCoordinates:xyz")
+    (xyz,) = column(chunks["/world"], "ViewCoordinates:xyz")
     assert bytes(xyz) == bytes(rr.ViewCoordinates.RIGHT_HAND_Z_UP.as_arrow_array().to_pylist()[0])
-    texts = _column(chunks["/events"], "TextLog:text")
+    texts = column(chunks["/events"], "TextLog:text")
     assert texts[0] == "start t=0.0" and texts[-1].startswith("log_closed ")
     assert sum(t.startswith("motion_reached ") for t in texts) == 6
     # The real date on a second timeline: log time = clock.start_unix_ns + run time.
@@ -368,9 +351,9 @@ def test_rerun_recording(tmp_path: Path) -> None:
     for entity in chunks:
         if not entity.startswith("/__"):
             assert any(entity == o or entity.startswith(o + "/") for o in VIEW_ORIGINS), entity
-    views = _rrd_chunks(rrds[0], "blueprint")
+    views = rrd_chunks(rrds[0], "blueprint")
     origins = {o for batches in views.values()
-               for o in _column(batches, "ViewBlueprint:space_origin")}  # fmt: skip
+               for o in column(batches, "ViewBlueprint:space_origin")}  # fmt: skip
     assert origins == set(VIEW_ORIGINS)
     assert "/controller/target" in chunks and "/events" in chunks
 

@@ -90,7 +90,8 @@ def exposure_warning(host: str, port: int) -> str:
 
 
 def _say(text: str) -> None:
-    print(text, flush=True)  # at once: a viewer (or a test) waits for the address
+    """Where the live servers are: stderr, so stdout stays the run's summary (``run --json``)."""
+    print(text, file=sys.stderr, flush=True)  # at once: a viewer (or a test) waits for it
 
 
 def _warn(text: str) -> None:

@@ -5,8 +5,9 @@ The viewer is the one at ``url`` (``rerun`` started by the user, here or on anot
 display). Messages are decoded from their channel's own schema (``amr_hil.live.decode``), so
 the stream follows whatever encodings the log uses. Entities and timeline are those of
 ``amr-hil replay --rerun`` (``amr_hil.replay.rerun_export``), plus ``/link/*`` counters and
-``/events`` as a text log; the blueprint (``blueprint()``, also in ``docs/rerun_blueprint.rbl``)
-shows the plane with path and poses, speeds, a and alpha, wheel speeds, loop timing and link.
+``/events`` as a text log, in the same REP-103 frame (x forward, y left, z up; y is never
+negated); the blueprint (``blueprint()``, also in ``docs/rerun_blueprint.rbl``) is the replay's
+with a view for the link counters.
 
 ``channel()``/``message()`` only append to a bounded deque (a full one drops and counts); a
 thread wakes every ``DRAIN_PERIOD_S`` and sends what came as columns, one call per series.
@@ -24,10 +25,12 @@ from typing import Any
 
 import numpy as np
 
+from amr_hil.errors import AmrHilError
 from amr_hil.live.decode import Decoder, decoder
 from amr_hil.live.errors import LiveError
 from amr_hil.log import topics
 from amr_hil.log.writer import ChannelInfo
+from amr_hil.replay import rerun_export
 
 DRAIN_PERIOD_S = 0.1
 DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
@@ -61,27 +64,8 @@ _SCALARS: dict[str, tuple[tuple[str, str], ...]] = {
 
 
 def blueprint() -> Any:
-    """Plane (path, odometry, truth) left; speeds, a and alpha, wheels, timing, link right."""
-    import rerun.blueprint as rrb
-
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Vertical(
-                rrb.Spatial2DView(origin="/world", name="plane (x right, y up) [m]"),
-                rrb.TextLogView(origin="/events", name="events"),
-                row_shares=[3.0, 1.0],
-            ),
-            rrb.Vertical(
-                rrb.TimeSeriesView(origin="/controller/speed", name="v [m/s], ω [rad/s]"),
-                rrb.TimeSeriesView(origin="/controller/errors", name="a [m], α [rad]"),
-                rrb.TimeSeriesView(origin="/wheels", name="wheel rim speeds [m/s]"),
-                rrb.TimeSeriesView(origin="/loop", name="loop timing [s]"),
-                rrb.TimeSeriesView(origin="/link", name="link errors [-]"),
-            ),
-            column_shares=[1.2, 1.0],
-        ),
-        collapse_panels=True,
-    )
+    """``amr-hil replay --rerun``'s layout (the plane in 3D, REP-103) plus the link counters."""
+    return rerun_export.blueprint(extra_series=(("/link", "link errors [-]"),))
 
 
 def _pose(message: Mapping[str, Any]) -> tuple[float, float, float]:
@@ -122,7 +106,7 @@ class RerunStream:
         self.sent = 0
         self._decoders: dict[str, Decoder] = {}
         self._t0_ns: int | None = None
-        self._tracks: dict[str, list[tuple[float, float]]] = {"odom": [], "truth": []}
+        self._tracks: dict[str, list[tuple[float, float, float]]] = {"odom": [], "truth": []}
         self._last_encoder: tuple[float, int, int] | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -158,16 +142,15 @@ class RerunStream:
                         "--live rerun: no display to spawn a viewer on; start `rerun` where "
                         "there is one and pass --live-rerun-url rerun+http://HOST:9876/proxy"
                     )
-                from amr_hil.replay.rerun_export import _viewer_on_path
-
-                _viewer_on_path()
-                rec.spawn(connect=False)
-                sink = rr.GrpcSink()
+                rerun_export.start_viewer()
+                sink = rr.GrpcSink(rerun_export.viewer_url())
             else:
                 sink = rr.GrpcSink(self.url)
             rec.set_sinks(sink, default_blueprint=blueprint())
         except LiveError:
             raise
+        except AmrHilError as err:
+            raise LiveError(f"--live rerun: {err}") from None
         except Exception as err:
             first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
             raise LiveError(f"--live rerun: cannot reach {self.where}: {first}") from None
@@ -200,26 +183,27 @@ class RerunStream:
 
         if not self.motions:
             return
-        xy = np.array([[x, -y] for x, y, _ in self.motions])
+        xyz = np.array([[x, y, 0.0] for x, y, _ in self.motions])
         th = np.array([theta for _, _, theta in self.motions])
         rec = self._rec
+        rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         labels = [str(i) for i in range(len(self.motions))]
         rec.log(
             "/world/path/motions",
-            rr.Points2D(xy, radii=0.03, colors=[(0, 0, 0)], labels=labels),
+            rr.Points3D(xyz, radii=0.03, colors=[(0, 0, 0)], labels=labels),
             static=True,
         )
         rec.log(
             "/world/path/headings",
-            rr.Arrows2D(
-                vectors=np.column_stack([np.cos(th), -np.sin(th)]) * 0.3,
-                origins=xy,
+            rr.Arrows3D(
+                vectors=np.column_stack([np.cos(th), np.sin(th), np.zeros(len(th))]) * 0.3,
+                origins=xyz,
                 colors=[(60, 60, 60)],
             ),
             static=True,
         )
-        polyline = rr.LineStrips2D([xy], colors=[(160, 160, 160)])
-        rec.log("/world/path/polyline", polyline, static=True)
+        rec.log("/world/path/polyline", rr.LineStrips3D([xyz], colors=[(160, 160, 160)]),
+                static=True)  # fmt: skip
 
     def _drain_loop(self) -> None:
         try:
@@ -236,7 +220,7 @@ class RerunStream:
         import rerun as rr
 
         scalars: dict[str, tuple[list[float], list[float]]] = defaultdict(lambda: ([], []))
-        poses: dict[str, tuple[list[float], list[tuple[float, float]], list[float]]] = (
+        poses: dict[str, tuple[list[float], list[tuple[float, float, float]], list[float]]] = (
             defaultdict(lambda: ([], [], []))
         )
         events: list[tuple[float, str]] = []
@@ -258,7 +242,7 @@ class RerunStream:
                 x, y, theta = _pose(message)
                 times, xy, th = poses[_POSES[topic]]
                 times.append(t)
-                xy.append((x, -y))  # rerun's 2D view has y down
+                xy.append((x, y, 0.0))
                 th.append(theta)
             elif topic in _SCALARS:
                 for field, entity in _SCALARS[topic]:
@@ -283,14 +267,14 @@ class RerunStream:
             rec.send_columns(
                 f"/world/{name}/pose",
                 indexes=index,
-                columns=rr.Points2D.columns(positions=arr, radii=np.full(len(arr), 0.04)),
+                columns=rr.Points3D.columns(positions=arr, radii=np.full(len(arr), 0.04)),
             )
             angle = np.asarray(th)
-            heading = np.column_stack([np.cos(angle), -np.sin(angle)]) * 0.25
+            heading = np.column_stack([np.cos(angle), np.sin(angle), np.zeros(len(angle))]) * 0.25
             rec.send_columns(
                 f"/world/{name}/heading",
                 indexes=index,
-                columns=rr.Arrows2D.columns(vectors=heading, origins=arr),
+                columns=rr.Arrows3D.columns(vectors=heading, origins=arr),
             )
             track = self._tracks[name]
             track.extend(xy)
@@ -298,7 +282,7 @@ class RerunStream:
                 del track[::2]
             rec.log(
                 f"/world/{name}/track",
-                rr.LineStrips2D([track], colors=[(*_COLORS[name], 90)], radii=[0.005]),
+                rr.LineStrips3D([track], colors=[(*_COLORS[name], 90)], radii=[0.005]),
                 static=True,
             )
         for t, text in events:

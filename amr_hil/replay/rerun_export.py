@@ -76,10 +76,13 @@ def require() -> None:
     _rerun()
 
 
-def blueprint() -> Any:
-    """Plane (3D, z up) on the left; the time series and the event log stacked on the right."""
+def blueprint(extra_series: tuple[tuple[str, str], ...] = ()) -> Any:
+    """Plane (3D, z up) on the left; the time series and the event log stacked on the right;
+    ``extra_series`` (origin, name) add time-series views below the loop timing."""
     _rerun()
     import rerun.blueprint as rrb
+
+    extra = [rrb.TimeSeriesView(origin=origin, name=name) for origin, name in extra_series]
 
     return rrb.Blueprint(
         rrb.Horizontal(
@@ -90,8 +93,9 @@ def blueprint() -> Any:
                 rrb.TimeSeriesView(origin="/controller/target", name="target motion [-]"),
                 rrb.TimeSeriesView(origin="/wheels", name="wheel rim speeds [m/s]"),
                 rrb.TimeSeriesView(origin="/loop", name="loop timing [s]"),
+                *extra,
                 rrb.TextLogView(origin="/events", name="events"),
-                row_shares=[1.0, 1.0, 0.6, 1.0, 1.0, 0.8],
+                row_shares=[1.0, 1.0, 0.6, 1.0, 1.0, *(0.8 for _ in extra), 0.8],
             ),
             column_shares=[1.2, 1.0],
         ),
@@ -209,6 +213,11 @@ VIEWER_PORT = 9876
 VIEWER_START_S = 15.0
 
 
+def viewer_url(port: int = VIEWER_PORT) -> str:
+    """The gRPC address of the viewer ``start_viewer(port)`` starts (loopback)."""
+    return f"rerun+http://{VIEWER_HOST}:{port}/proxy"
+
+
 def _viewer_executable() -> str:
     """rerun-sdk installs the viewer next to this interpreter; else it is on PATH."""
     here = os.path.join(os.path.dirname(sys.executable), "rerun")
@@ -299,7 +308,7 @@ def export(run: RunData, file: Path | None, *, spawn: bool = False) -> None:
     rec = recording(run)
     if spawn:
         start_viewer()
-        sinks.append(rr.GrpcSink(f"rerun+http://{VIEWER_HOST}:{VIEWER_PORT}/proxy"))
+        sinks.append(rr.GrpcSink(viewer_url()))
     try:
         rec.set_sinks(*sinks, default_blueprint=blueprint())
         _Export(rec, run).build()
