@@ -27,8 +27,10 @@ from typing import IO, Any
 
 from amr_hil.config import Config, check_run_timing
 from amr_hil.errors import USER_ERRORS, AmrHilError
+from amr_hil.safety import StopReason, StopRequest
 from amr_hil.settings import board_settings, check_lm629_words, emulator_settings
 from amr_hil_drivers.clock import Clock, LockstepLinkClock, WallClock
+from amr_hil_drivers.errors import BoardError, LinkFault, LinkTimeout, ProtocolError
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 EMULATOR_START_TIMEOUT_S = 15.0
@@ -278,3 +280,43 @@ class BoardGuard:
             if exc_info[0] is not None:
                 raise
         return False
+
+
+class Interrupted(Exception):
+    """A stop was requested (SIGINT / SIGTERM / SIGHUP) while a command drove the wheels."""
+
+
+DRIVE_FAILURES = (Interrupted, BoardError, LinkFault, LinkTimeout, ProtocolError)
+"""What ends a board command's drive early: ``failed_drive`` turns each into its exit."""
+
+
+def failed_drive(
+    command: str, err: BaseException, board: Any, request: StopRequest, where: str = ""
+) -> int:
+    """One line on stderr for a drive that ``err`` ended, and the exit status: a stop request
+    (the wheels are stopped smoothly first), a board fault, or a lost link (``where`` says
+    which wheel, if the command drives one at a time)."""
+    prefix = f"amr-hil {command}: {where}: " if where else f"amr-hil {command}: "
+    if isinstance(err, Interrupted):
+        stop = request.stop
+        assert stop is not None
+        board.stop_smoothly()
+        print(f"amr-hil {command}: {stop.message}; wheels stopped", file=sys.stderr)
+        return stop.reason.exit_status
+    if isinstance(err, BoardError):
+        print(f"{prefix}{err}", file=sys.stderr)
+        return StopReason.BOARD_ERROR.exit_status
+    print(f"{prefix}link lost: {err}", file=sys.stderr)
+    return StopReason.LINK_FAULT.exit_status
+
+
+def emit_overlay(text: str, out: Path | None) -> None:
+    """A command's config overlay: written to ``out`` (said on stdout), else printed."""
+    if out is None:
+        print(text, end="")
+        return
+    try:
+        out.write_text(text)
+    except OSError as err:
+        raise AmrHilError(f"--out {out}: cannot be written ({err.strerror})") from None
+    print(f"overlay written to {out}")

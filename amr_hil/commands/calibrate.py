@@ -23,13 +23,20 @@ from pathlib import Path
 from typing import Any
 
 from amr_hil.cli import config_from_args
-from amr_hil.commands.boards import add_board_arguments, open_board
+from amr_hil.commands.boards import (
+    DRIVE_FAILURES,
+    Interrupted,
+    add_board_arguments,
+    emit_overlay,
+    failed_drive,
+    open_board,
+)
 from amr_hil.config import Config
 from amr_hil.errors import AmrHilError
 from amr_hil.identify import toml_text
 from amr_hil.loop import relative
 from amr_hil.odometry import counts_delta
-from amr_hil.safety import SignalStop, StopReason, StopRequest
+from amr_hil.safety import SignalStop, StopRequest
 from amr_hil.settings import wheel_units
 from amr_hil.umbmark import (
     Calibration,
@@ -42,7 +49,6 @@ from amr_hil.umbmark import (
     square_commands,
 )
 from amr_hil_drivers.clock import Clock
-from amr_hil_drivers.errors import BoardError, LinkFault, LinkTimeout, ProtocolError
 
 REST_S = 0.5
 """Zero speed held after each leg and turn, so the next starts from rest."""
@@ -114,10 +120,6 @@ def parse_measured(text: str, runs: int, side_m: float) -> list[tuple[float, flo
             )
         out.append((x, y))
     return out
-
-
-class Interrupted(Exception):
-    """A signal arrived while the robot drove."""
 
 
 def drive_square(
@@ -219,18 +221,8 @@ def main(args: argparse.Namespace) -> int:
                 runs.append(Run(tuple(travels), clockwise, x, y))
                 print(f"  square {i + 1} ({'cw' if clockwise else 'ccw'}): ended at "
                       f"x {x:+.4f} m, y {y:+.4f} m", flush=True)  # fmt: skip
-        except Interrupted:
-            stop = request.stop
-            assert stop is not None
-            board.stop_smoothly()
-            print(f"amr-hil calibrate: {stop.message}; wheels stopped", file=sys.stderr)
-            return stop.reason.exit_status
-        except BoardError as err:
-            print(f"amr-hil calibrate: {err}", file=sys.stderr)
-            return StopReason.BOARD_ERROR.exit_status
-        except (LinkFault, LinkTimeout, ProtocolError) as err:
-            print(f"amr-hil calibrate: link lost: {err}", file=sys.stderr)
-            return StopReason.LINK_FAULT.exit_status
+        except DRIVE_FAILURES as err:
+            return failed_drive("calibrate", err, board, request)
         board.motor_off()
     return _report(args, config, calibrate(runs, believed), runs)
 
@@ -260,14 +252,7 @@ def _report(args: argparse.Namespace, config: Config, cal: Calibration, runs: li
         f"{datetime.now(UTC).isoformat(timespec='seconds')}",
         "The mean wheel radius is kept (UMBmark cannot see it): measure it by a straight run.",
     ))  # fmt: skip
-    if args.out is not None:
-        try:
-            args.out.write_text(text)
-        except OSError as err:
-            raise AmrHilError(f"--out {args.out}: cannot be written ({err.strerror})") from None
-        print(f"overlay written to {args.out}")
-    else:
-        print(text, end="")
+    emit_overlay(text, args.out)
     del config
     return 0
 

@@ -20,14 +20,19 @@ from typing import Any
 
 from amr_hil.bringup import WheelRun, expected_turn_rad, judge, truth_motion
 from amr_hil.cli import config_from_args, seconds
-from amr_hil.commands.boards import add_board_arguments, open_board
+from amr_hil.commands.boards import (
+    DRIVE_FAILURES,
+    Interrupted,
+    add_board_arguments,
+    failed_drive,
+    open_board,
+)
 from amr_hil.config import Config
 from amr_hil.errors import AmrHilError
 from amr_hil.odometry import counts_delta
-from amr_hil.safety import SignalStop, StopReason, StopRequest
+from amr_hil.safety import SignalStop, StopRequest
 from amr_hil.settings import wheel_units
 from amr_hil_drivers.clock import Clock
-from amr_hil_drivers.errors import BoardError, LinkFault, LinkTimeout, ProtocolError
 from amr_hil_drivers.units import Side
 
 CYCLE_PERIOD_S = 0.01
@@ -56,10 +61,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--time", dest="time_s", type=seconds, default=1.0, metavar="S",
         help="how long each wheel is driven [s] (default 1.0)",
     )
-
-
-class Interrupted(Exception):
-    """A stop was requested (SIGINT / SIGTERM / SIGHUP) while a wheel was driven."""
 
 
 def drive_one_wheel(
@@ -150,9 +151,11 @@ def main(args: argparse.Namespace) -> int:
             f"{info.firmware_major}.{info.firmware_minor} ({kind})",
             flush=True,
         )
+        driving = ""  # which wheel, for a failure's message (none yet while configuring)
         try:
             board.configure()
             for side in ("left", "right"):
+                driving = f"{side} wheel"
                 axis = getattr(config.wheels, f"{side}_axis")
                 sign = getattr(config.wheels, f"{side}_sign")
                 print(
@@ -166,18 +169,8 @@ def main(args: argparse.Namespace) -> int:
                 found = judge(run, config)
                 print("\n".join(_report(run, config, found)), flush=True)
                 findings += found
-        except Interrupted:
-            stop = request.stop
-            assert stop is not None
-            board.stop_smoothly()
-            print(f"amr-hil check: {stop.message}; wheels stopped", file=sys.stderr)
-            return stop.reason.exit_status
-        except BoardError as err:
-            print(f"amr-hil check: {side} wheel: {err}", file=sys.stderr)
-            return StopReason.BOARD_ERROR.exit_status
-        except (LinkFault, LinkTimeout, ProtocolError) as err:
-            print(f"amr-hil check: {side} wheel: link lost: {err}", file=sys.stderr)
-            return StopReason.LINK_FAULT.exit_status
+        except DRIVE_FAILURES as err:
+            return failed_drive("check", err, board, request, driving)
         board.motor_off()
     if findings:
         print(f"amr-hil check: {len(findings)} finding(s); fix them and check again",

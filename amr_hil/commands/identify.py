@@ -30,7 +30,14 @@ from typing import Any
 import numpy as np
 
 from amr_hil.cli import config_from_args
-from amr_hil.commands.boards import add_board_arguments, open_board
+from amr_hil.commands.boards import (
+    DRIVE_FAILURES,
+    Interrupted,
+    add_board_arguments,
+    emit_overlay,
+    failed_drive,
+    open_board,
+)
 from amr_hil.config import Config
 from amr_hil.errors import AmrHilError
 from amr_hil.identify import (
@@ -54,10 +61,9 @@ from amr_hil.motor_fit import (
     motor_with,
 )
 from amr_hil.odometry import counts_delta
-from amr_hil.safety import SignalStop, StopReason, StopRequest
+from amr_hil.safety import SignalStop, StopRequest
 from amr_hil.settings import MOTOR_KEYS, board_settings, wheel_units
 from amr_hil_drivers.clock import Clock
-from amr_hil_drivers.errors import BoardError, LinkFault, LinkTimeout, ProtocolError
 from amr_hil_drivers.lm629 import Command, decode_reply
 from amr_hil_drivers.units import Side
 
@@ -86,10 +92,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 class IdentifyError(AmrHilError):
     """A wheel that did not move, or a fit that cannot be mapped back onto the config."""
-
-
-class Interrupted(Exception):
-    """A signal arrived while a wheel was driven."""
 
 
 @dataclass(frozen=True)
@@ -286,18 +288,8 @@ def main(args: argparse.Namespace) -> int:
                     i * len(speeds_of(segments)) / config.loop.rate_hz,
                 ))  # fmt: skip
                 board.stop_smoothly()
-        except Interrupted:
-            stop = request.stop
-            assert stop is not None
-            board.stop_smoothly()
-            print(f"amr-hil identify: {stop.message}; wheels stopped", file=sys.stderr)
-            return stop.reason.exit_status
-        except BoardError as err:
-            print(f"amr-hil identify: {side} wheel: {err}", file=sys.stderr)
-            return StopReason.BOARD_ERROR.exit_status
-        except (LinkFault, LinkTimeout, ProtocolError) as err:
-            print(f"amr-hil identify: {side} wheel: link lost: {err}", file=sys.stderr)
-            return StopReason.LINK_FAULT.exit_status
+        except DRIVE_FAILURES as err:
+            return failed_drive("identify", err, board, request, f"{side} wheel")
         finally:
             if log is not None:
                 log.close()
@@ -368,14 +360,7 @@ def _fit_and_report(
         "Use with --config (merge into your config file); [emulator.plant] makes an emulator "
         "this robot's twin.",
     ))  # fmt: skip
-    if args.out is not None:
-        try:
-            args.out.write_text(text)
-        except OSError as err:
-            raise AmrHilError(f"--out {args.out}: cannot be written ({err.strerror})") from None
-        print(f"overlay written to {args.out}")
-    else:
-        print(text, end="")
+    emit_overlay(text, args.out)
     return 0
 
 

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from amr_hil.cli import config_from_args
+from amr_hil.commands.boards import emit_overlay
 from amr_hil.config import Config, Lm629Config
 from amr_hil.errors import AmrHilError, ConfigError
 from amr_hil.identify import toml_text
@@ -177,14 +178,7 @@ def main(args: argparse.Namespace) -> int:
         f"amr-hil tune, {datetime.now(UTC).isoformat(timespec='seconds')}: "
         f"{args.bandwidth:g} Hz, {args.overshoot:g} % overshoot",
     ))  # fmt: skip
-    if args.out is not None:
-        try:
-            args.out.write_text(text)
-        except OSError as err:
-            raise AmrHilError(f"--out {args.out}: cannot be written ({err.strerror})") from None
-        print(f"overlay written to {args.out}")
-    else:
-        print(text, end="")
+    emit_overlay(text, args.out)
     return 0
 
 
