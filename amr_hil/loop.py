@@ -83,6 +83,7 @@ from amr_hil.safety import Stop, StopReason, StopRequest
 from amr_hil.settings import wheel_map, wheel_units
 from amr_hil_drivers.board import wait_stopped
 from amr_hil_drivers.clock import Clock
+from amr_hil_drivers.codes import BoardFlag
 from amr_hil_drivers.errors import (
     BoardError,
     ExchangeMissed,
@@ -91,7 +92,6 @@ from amr_hil_drivers.errors import (
     ProtocolError,
 )
 from amr_hil_drivers.lm629 import Status, wrap_i32
-from amr_hil_drivers.protocol import BoardFlag
 
 LINK_ERRORS: tuple[type[BaseException], ...] = (LinkTimeout, LinkFault, ProtocolError, OSError)
 

@@ -38,8 +38,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from amr_hil.config import Config
 from amr_hil.settings import board_settings
-from amr_hil_drivers import protocol as p
 from amr_hil_drivers.board import Board
+from amr_hil_drivers.codes import BoardOp
+from amr_hil_drivers.framing import Frame, encode_frame
+from amr_hil_drivers.messages import (
+    CycleRequest,
+    EncodersReply,
+    decode_reply,
+    encode_request,
+    reply_frame,
+)
 from amr_hil_firmware_sim.simavr_board import (
     PORT_DIR,
     FirmwarePaths,
@@ -74,7 +82,7 @@ def _cycle_request(seq: int) -> bytes:
     settings = board_settings(Config())
     word = settings.units.velocity_word(0.5)
     axes = settings.wheels.to_axes(word, word)
-    return p.encode_request(p.CycleRequest(*axes), seq & 0xFF)
+    return encode_request(CycleRequest(*axes), seq & 0xFF)
 
 
 def measure(paths: FirmwarePaths, baud: int, busy_us: int, frames: int) -> dict[str, float]:
@@ -93,8 +101,8 @@ def measure(paths: FirmwarePaths, baud: int, busy_us: int, frames: int) -> dict[
             latencies = []
             for k in range(frames):
                 exchange = board.exchange(_cycle_request(k), host_baud=baud)
-                reply = p.decode_reply(exchange.frames[0])
-                assert isinstance(reply, p.EncodersReply), reply
+                reply = decode_reply(exchange.frames[0])
+                assert isinstance(reply, EncodersReply), reply
                 assert exchange.round_trip_s is not None and exchange.reply_start_cycle
                 round_trips.append(exchange.round_trip_s)
                 latencies.append(exchange.reply_start_cycle - exchange.request_end_cycle)
@@ -155,8 +163,8 @@ def main(argv: list[str] | None = None) -> int:
     protocol = _load("bench_protocol", ROOT / "bench" / "protocol.py")
     baud = _load("avr_baud", PORT_DIR / "baud.py")
     wire_bytes = len(_cycle_request(0)) + len(
-        p.encode_frame(p.reply_frame(p.Frame(0, 0, p.BoardOp.CYCLE),
-                                     p.EncodersReply(0, 0, 0, 0, 0, 0)))
+        encode_frame(reply_frame(Frame(0, 0, BoardOp.CYCLE),
+                                     EncodersReply(0, 0, 0, 0, 0, 0)))
     )  # fmt: skip
 
     print("ATmega2560 board firmware in simavr, 16 MHz, two LM629 models at the pins")

@@ -51,13 +51,8 @@ from amr_hil.path import path_from_mapping
 from amr_hil.settings import board_settings, emulator_settings, wheel_map, wheel_units
 from amr_hil_drivers.board import Board
 from amr_hil_drivers.clock import Clock, LockstepLinkClock, WallClock
-from amr_hil_drivers.protocol import (
-    CycleRequest,
-    EncodersReply,
-    encode_frame,
-    reply_frame,
-    request_frame,
-)
+from amr_hil_drivers.framing import encode_frame
+from amr_hil_drivers.messages import CycleRequest, EncodersReply, reply_frame, request_frame
 from amr_hil_firmware_sim.lockstep import LockstepBoard
 
 BAUD = 115_200

@@ -20,14 +20,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from amr_hil.config import Config
 from amr_hil.settings import wheel_map, wheel_units
-from amr_hil_drivers.protocol import (
-    CycleRequest,
-    EncodersReply,
-    can_frames,
-    encode_frame,
-    reply_frame,
-    request_frame,
-)
+from amr_hil_drivers.can_mapping import can_frames
+from amr_hil_drivers.framing import encode_frame
+from amr_hil_drivers.messages import CycleRequest, EncodersReply, reply_frame, request_frame
 
 SERIAL_BITS_PER_BYTE = 10  # 8N1: start + 8 data + stop
 BAUD_RATES = (115_200, 1_000_000)

@@ -16,9 +16,11 @@ from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any, Protocol, TypeVar
 
+from amr_hil_drivers.codes import RESULT_DESCRIPTIONS, BoardFlag, Result, describe_flags, op_name
 from amr_hil_drivers.errors import BoardError, ExchangeMissed, LinkFault, LinkTimeout
 from amr_hil_drivers.link import Link
 from amr_hil_drivers.lm629 import (
+    RDSTAT_OP,
     Command,
     Filter,
     Status,
@@ -32,12 +34,8 @@ from amr_hil_drivers.lm629 import (
     velocity_trajectory,
     wrap_i32,
 )
-from amr_hil_drivers.pose import Pose2D
-from amr_hil_drivers.protocol import (
-    RDSTAT_OP,
-    RESULT_DESCRIPTIONS,
+from amr_hil_drivers.messages import (
     AckReply,
-    BoardFlag,
     BoardResetRequest,
     BoardStatusReply,
     BoardStatusRequest,
@@ -48,20 +46,18 @@ from amr_hil_drivers.protocol import (
     CycleRequest,
     EncodersReply,
     ErrorReply,
-    LinkStats,
     PingReply,
     PingRequest,
     ReadEncodersRequest,
     Reply,
     Request,
-    Result,
     SetWatchdogRequest,
     SimTruthReply,
     SimTruthRequest,
-    describe_flags,
-    op_name,
     request_frame,
 )
+from amr_hil_drivers.pose import Pose2D
+from amr_hil_drivers.stats import LinkStats
 from amr_hil_drivers.units import WheelMap, WheelUnits
 
 

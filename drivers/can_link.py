@@ -1,8 +1,8 @@
 """CAN transport for the board protocol over any python-can interface (docs/protocol.md, sec. 10).
 
-Frames are segmented into classic CAN frames by ``amr_hil_drivers.protocol.can_frames`` and rebuilt
-by
-``CanReassembler``; SEQ travels as its low 3 bits. Statistics count CAN frames and CAN data bytes.
+Frames are segmented into classic CAN frames by ``amr_hil_drivers.can_mapping.can_frames`` and
+rebuilt by ``CanReassembler``; SEQ travels as its low 3 bits. Statistics count CAN frames and CAN
+data bytes.
 """
 
 from __future__ import annotations
@@ -14,19 +14,18 @@ from typing import Any
 
 import can
 
-from amr_hil_drivers.errors import LinkFault, PortOpenError
-from amr_hil_drivers.link import Clock, Link
-from amr_hil_drivers.protocol import (
+from amr_hil_drivers.can_mapping import (
     CAN_INDEX_MASK,
     CAN_SEQ_MASK,
-    DEFAULT_FRAME_TIMEOUT_S,
     CanReassembler,
-    Frame,
-    LinkStats,
     can_frames,
     is_protocol_can_id,
-    op_name,
 )
+from amr_hil_drivers.codes import op_name
+from amr_hil_drivers.errors import LinkFault, PortOpenError
+from amr_hil_drivers.framing import DEFAULT_FRAME_TIMEOUT_S, Frame
+from amr_hil_drivers.link import Clock, Link
+from amr_hil_drivers.stats import LinkStats
 
 SEND_TIMEOUT_S = 0.25
 """Least time one frame may take to go out. pyserial-backed adapters (slcan) check a write's
@@ -119,8 +118,8 @@ class CanLink(Link):
                 self.bus.send(msg, timeout=max(self.reply_timeout_s, SEND_TIMEOUT_S))
             except (can.CanError, OSError, ValueError) as err:
                 raise self._fault("send", err) from err
-            self._rec.frames_sent += 1
-            self._rec.bytes_sent += len(piece.data)
+            self._stats.frames_sent += 1
+            self._stats.bytes_sent += len(piece.data)
 
     def _receive(self, deadline_s: float) -> list[Frame]:
         while True:
@@ -133,8 +132,8 @@ class CanLink(Link):
                 raise self._fault("receive", err) from err
             if msg is None:
                 return []
-            self._rec.frames_received += 1
-            self._rec.bytes_received += len(msg.data)
+            self._stats.frames_received += 1
+            self._stats.bytes_received += len(msg.data)
             if (
                 msg.is_error_frame
                 or msg.is_remote_frame

@@ -14,19 +14,11 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
 from types import TracebackType
 
+from amr_hil_drivers.codes import REPLY_BIT, Result
 from amr_hil_drivers.errors import LinkFault, LinkTimeout, ProtocolError
-from amr_hil_drivers.protocol import (
-    REPLY_BIT,
-    ErrorReply,
-    Frame,
-    LinkStats,
-    Reply,
-    Request,
-    Result,
-    StatsRecorder,
-    decode_reply,
-    request_frame,
-)
+from amr_hil_drivers.framing import Frame
+from amr_hil_drivers.messages import ErrorReply, Reply, Request, decode_reply, request_frame
+from amr_hil_drivers.stats import LinkStats
 
 Clock = Callable[[], float]
 
@@ -65,7 +57,7 @@ class Link(ABC):
         self._seq = 0
         self._answered: Frame | None = None  # the last attempt that got its reply
         self._heard = 0  # valid reply frames from the board, whatever they answered
-        self._rec = StatsRecorder()
+        self._stats = LinkStats()
         self._closed = False
 
     # -- medium-specific ------------------------------------------------------------------
@@ -99,8 +91,8 @@ class Link(ABC):
 
     @property
     def stats(self) -> LinkStats:
-        """A frozen snapshot of the counters (docs/protocol.md, "Statistics")."""
-        return self._extra_stats(self._rec.snapshot())
+        """A copy of the counters (docs/protocol.md, "Statistics")."""
+        return self._extra_stats(self._stats.copy())
 
     @property
     def closed(self) -> bool:
@@ -160,7 +152,7 @@ class Link(ABC):
         """
         if self._closed:
             raise LinkFault(f"{self.name}: the link is closed; open the board again")
-        self._rec.requests += 1
+        self._stats.requests += 1
         attempts = self.retries + 1 if attempts is None else max(1, min(attempts, self.retries + 1))
         crc_failures = 0
         board_crc = 0
@@ -171,7 +163,7 @@ class Link(ABC):
             if attempt:
                 if deadline_s is not None and self._clock() >= deadline_s:
                     break
-                self._rec.retries += 1
+                self._stats.retries += 1
                 frame = request_frame(request, self._next_seq())
             start_s = self._clock()
             tried += 1
@@ -181,7 +173,7 @@ class Link(ABC):
                 wait_s = min(wait_s, max(deadline_s, start_s))
             outcome = self._await_reply(frame, wait_s)
             if outcome is None:
-                self._rec.timeouts += 1
+                self._stats.timeouts += 1
                 continue
             if outcome == _CRC:
                 crc_failures += 1
@@ -196,14 +188,14 @@ class Link(ABC):
                     "(PING) with the driver's"
                 ) from err
             if isinstance(reply, ErrorReply) and reply.result == Result.BAD_CRC:
-                self._rec.board_crc_errors += 1
+                self._stats.board_crc_errors += 1
                 board_crc += 1
                 continue
             if isinstance(reply, ErrorReply) and reply.result == Result.BAD_LENGTH:
                 bad_lengths += 1  # line noise (an oversized LEN) until every attempt says so
                 if bad_lengths < attempts:
                     continue
-            self._rec.round_trip(self._clock() - start_s)
+            self._stats.round_trip(self._clock() - start_s)
             return reply
         cut = " by the deadline" if tried < attempts or (
             deadline_s is not None and self._clock() >= deadline_s
@@ -231,11 +223,11 @@ class Link(ABC):
         """Count a frame that answers nothing outstanding: a request (an echo), a repeat of the
         reply to the last answered attempt (the line duplicated it), or a stale reply."""
         if not got.is_reply:
-            self._rec.unexpected_frames += 1
+            self._stats.unexpected_frames += 1
         elif self._answers(got, self._answered):
-            self._rec.duplicate_replies += 1
+            self._stats.duplicate_replies += 1
         else:
-            self._rec.stale_replies += 1
+            self._stats.stale_replies += 1
 
     def _await_reply(self, sent: Frame, deadline_s: float) -> Frame | str | None:
         damaged_before = self._damaged()

@@ -16,14 +16,9 @@ from typing import Any
 import serial
 
 from amr_hil_drivers.errors import LinkFault, PortOpenError
+from amr_hil_drivers.framing import DEFAULT_FRAME_TIMEOUT_S, Frame, FrameDecoder, encode_frame
 from amr_hil_drivers.link import Clock, Link
-from amr_hil_drivers.protocol import (
-    DEFAULT_FRAME_TIMEOUT_S,
-    Frame,
-    FrameDecoder,
-    LinkStats,
-    encode_frame,
-)
+from amr_hil_drivers.stats import LinkStats
 
 AMRSIM_HANDLER_PACKAGE = "amr_hil_firmware_sim.urlhandler"
 """Where the emulator's pyserial URL handler ``amrsim://`` lives (``protocol_amrsim``)."""
@@ -155,8 +150,8 @@ class SerialLink(Link):
             self.port.flush()
         except (serial.SerialException, OSError) as err:
             raise self._fault("write", err) from err
-        self._rec.frames_sent += 1
-        self._rec.bytes_sent += len(data)
+        self._stats.frames_sent += 1
+        self._stats.bytes_sent += len(data)
 
     def _receive(self, deadline_s: float) -> list[Frame]:
         damaged = self.decoder.stats.crc_errors
@@ -175,9 +170,9 @@ class SerialLink(Link):
             else:
                 frames = self.decoder.expire(now_s)
             if data:
-                self._rec.bytes_received += len(data)
+                self._stats.bytes_received += len(data)
             if frames:
-                self._rec.frames_received += len(frames)
+                self._stats.frames_received += len(frames)
                 return frames
             if now_s >= deadline_s:
                 return []

@@ -15,9 +15,9 @@ stuck busy (``chip.stuck_busy``) times out after the firmware's 5 ms. The firmwa
 frames with the time it read at the start of the poll, so these waits never show in a reply.
 
 CAN. The C core has no CAN code: this module reassembles requests with
-``amr_hil_drivers.protocol.CanReassembler``, hands each one to the core's frame handler
-(``amr_fw_handle_frame``) and segments the reply with ``amr_hil_drivers.protocol.can_frames``, the
-same codec ``BoardFirmware`` uses (docs/protocol.md section 10).
+``amr_hil_drivers.can_mapping.CanReassembler``, hands each one to the core's frame handler
+(``amr_fw_handle_frame``) and segments the reply with ``amr_hil_drivers.can_mapping.can_frames``,
+the same codec ``BoardFirmware`` uses (docs/protocol.md section 10).
 
 The library is built by ``make firmware-host`` (``python -m amr_hil_firmware_sim.c_firmware``), or
 on first use, with ``$CC`` (default gcc) into ``build/firmware-host/`` beside firmware/, named by a
@@ -48,7 +48,8 @@ from ctypes import (
 from functools import cache
 from pathlib import Path
 
-from amr_hil_drivers import protocol as p
+from amr_hil_drivers.can_mapping import CanReassembler, can_frames, is_protocol_can_id
+from amr_hil_drivers.framing import MAX_PAYLOAD, Frame
 from amr_hil_firmware_sim.chip import Lm629Bus
 from amr_hil_firmware_sim.errors import EmulatorError
 from amr_hil_firmware_sim.firmware import (
@@ -172,7 +173,7 @@ class _Frame(Structure):
         ("addr", c_uint8),
         ("op", c_uint8),
         ("len", c_uint8),
-        ("payload", c_uint8 * p.MAX_PAYLOAD),
+        ("payload", c_uint8 * MAX_PAYLOAD),
     )
 
 
@@ -242,7 +243,7 @@ class CBoardFirmware:
             for chip in world.chips
         )
         self._lib = load_library()
-        self._can = p.CanReassembler()
+        self._can = CanReassembler()
         self._t_us = 0
         self._last_now_us = 0
         self._error: BaseException | None = None
@@ -358,7 +359,7 @@ class CBoardFirmware:
         self, arbitration_id: int, data: bytes, now_s: float
     ) -> list[tuple[int, bytes]]:
         """One CAN frame from the host (docs/protocol.md section 10); returns reply frames."""
-        if not p.is_protocol_can_id(arbitration_id):
+        if not is_protocol_can_id(arbitration_id):
             self._lib.amr_fw_ignore_frame(self._fw)
             return []
         frame = self._can.feed(arbitration_id, bytes(data), now_s)
@@ -372,8 +373,8 @@ class CBoardFirmware:
         self._raise_pending()
         if not answered:
             return []
-        out = p.Frame(reply.seq, reply.addr, reply.op, bytes(reply.payload[: reply.len]))
-        return [(f.arbitration_id, f.data) for f in p.can_frames(out)]
+        out = Frame(reply.seq, reply.addr, reply.op, bytes(reply.payload[: reply.len]))
+        return [(f.arbitration_id, f.data) for f in can_frames(out)]
 
     def next_event_s(self) -> float | None:
         """When ``tick`` has something to do next (watchdog expiry or a stop poll), if ever."""

@@ -1,7 +1,7 @@
 """The board's microcontroller: framing, CRC, replies, the cycle command, the watchdog.
 
 Pure and clock-free: the front end (pty_server, slcan_server, lockstep) advances the world and
-passes the board time in; nothing here reads a clock. The payloads are ``amr_hil_drivers.protocol``
+passes the board time in; nothing here reads a clock. The payloads are ``amr_hil_drivers.messages``
 (one codec for host and board), the LM629 bytes go verbatim to the chips of
 ``amr_hil_firmware_sim.world.EmulatedWorld``. The C firmware (firmware/core, bound by
 ``amr_hil_firmware_sim.c_firmware.CBoardFirmware``) is the same design and answers alike byte for
@@ -19,7 +19,7 @@ Time is a free-running 32-bit microsecond counter, ``round(now_s * 1e6)``, as on
 ``receive`` and ``tick`` are one pass of the board's main loop at that time: a partial frame
 older than the frame timeout loses its SYNC, the bytes are scanned, then the watchdog runs.
 
-Receiver (docs/protocol.md sections 4-5): ``amr_hil_drivers.protocol.FrameDecoder``'s algorithm, one
+Receiver (docs/protocol.md sections 4-5): ``amr_hil_drivers.framing.FrameDecoder``'s algorithm, one
 byte at a time (``_rx_*``; fed in runs of bytes that cannot end a frame, for speed). Each held
 byte keeps its arrival time and each candidate is timed from its own SYNC: a partial frame whose
 SYNC arrived more than the frame timeout ago loses it, and so does every candidate behind it that
@@ -32,7 +32,7 @@ A scan after a frame timeout answers no damage (its bytes belong to a frame give
 counts its CRC mismatch.
 
 Requests: every CRC-valid request gets exactly one reply, SEQ and OP echoed, ADDR bit 7 set; 0x02
-bad length, 0x03 unknown command or address, 0x06 bad value (``amr_hil_drivers.protocol.Result``);
+bad length, 0x03 unknown command or address, 0x06 bad value (``amr_hil_drivers.codes.Result``);
 frames with ADDR bit 7 set (replies) are ignored. The chips are used as the LM629 bus allows
 (``_lm_command``): busy is polled before a command (a chip stuck busy answers 0x05 with its status
 byte and is given nothing), and a command error (0x04) is known only from status bit 1, clear before
@@ -63,8 +63,18 @@ import binascii
 from dataclasses import dataclass
 from enum import Enum
 
-from amr_hil_drivers import protocol as p
+from amr_hil_drivers.can_mapping import CanReassembler, can_frames, is_protocol_can_id
+from amr_hil_drivers.codes import PROTOCOL_VERSION, BoardFlag, PingFlag, Result, Target
 from amr_hil_drivers.errors import ProtocolError
+from amr_hil_drivers.framing import (
+    DEFAULT_FRAME_TIMEOUT_S,
+    HEADER_SIZE,
+    MAX_PAYLOAD,
+    OVERHEAD,
+    SYNC,
+    Frame,
+    encode_frame,
+)
 from amr_hil_drivers.lm629 import (
     RDSTAT_OP,
     Command,
@@ -73,6 +83,29 @@ from amr_hil_drivers.lm629 import (
     encode_ltrj,
     stop_trajectory,
     velocity_trajectory,
+)
+from amr_hil_drivers.messages import (
+    AckReply,
+    BoardResetRequest,
+    BoardStatusReply,
+    BoardStatusRequest,
+    ChipReply,
+    ChipRequest,
+    ClearFlagsReply,
+    ClearFlagsRequest,
+    CycleRequest,
+    EncodersReply,
+    ErrorReply,
+    PingReply,
+    PingRequest,
+    ReadEncodersRequest,
+    Reply,
+    Request,
+    SetWatchdogRequest,
+    SimTruthReply,
+    SimTruthRequest,
+    decode_request,
+    reply_frame,
 )
 from amr_hil_firmware_sim.chip import Lm629Chip
 from amr_hil_firmware_sim.settings import EmulatorSettings
@@ -84,7 +117,7 @@ STOP_POLL_S = 0.001
 """How often the watchdog's stop sequence looks at the chips [s]."""
 STOP_TIMEOUT_S = 2.0
 """Motor off at the latest this long after a watchdog stop began [s]."""
-FRAME_TIMEOUT_US = round(p.DEFAULT_FRAME_TIMEOUT_S * 1e6)
+FRAME_TIMEOUT_US = round(DEFAULT_FRAME_TIMEOUT_S * 1e6)
 STOP_POLL_US = round(STOP_POLL_S * 1e6)
 STOP_TIMEOUT_US = round(STOP_TIMEOUT_S * 1e6)
 _U32 = 0xFFFFFFFF
@@ -98,13 +131,13 @@ _LPES_TRIPPED = int(Status.POSITION_ERROR | Status.MOTOR_OFF)
 _BUSY = int(Status.BUSY)
 _COMMAND_ERROR = int(Status.COMMAND_ERROR)
 _MOTOR_OFF = int(Status.MOTOR_OFF)
-_OK = int(p.Result.OK)
-_BUSY_TIMEOUT = int(p.Result.BUSY_TIMEOUT)
-_CHIP_ERROR = int(p.Result.CHIP_COMMAND_ERROR)
-_SYNC = p.SYNC
-_SYNC_BYTE = bytes((p.SYNC,))
-_MAX_PAYLOAD = p.MAX_PAYLOAD
-_OVERHEAD = p.OVERHEAD
+_OK = int(Result.OK)
+_BUSY_TIMEOUT = int(Result.BUSY_TIMEOUT)
+_CHIP_ERROR = int(Result.CHIP_COMMAND_ERROR)
+_SYNC = SYNC
+_SYNC_BYTE = bytes((SYNC,))
+_MAX_PAYLOAD = MAX_PAYLOAD
+_OVERHEAD = OVERHEAD
 
 
 @dataclass
@@ -136,22 +169,22 @@ _FEEDING_CHIP_OPS = frozenset((int(Command.LTRJ), int(Command.STT), int(Command.
 _CONTROL_CHIP_OPS = frozenset((int(Command.STT), int(Command.RESET)))
 
 
-def feeds_watchdog(request: p.Request) -> bool:
+def feeds_watchdog(request: Request) -> bool:
     """Whether ``request`` restarts the watchdog (docs/protocol.md section 8): only what the
     driving host sends to set the wheels' motion, CYCLE and LTRJ, STT or RESET to a chip, and
     SET_WATCHDOG, the explicit keep-alive (it starts the period it sets afresh). Reads, PING,
     BOARD_STATUS, CLEAR_FLAGS and SIM_TRUTH do not."""
-    if isinstance(request, p.CycleRequest | p.SetWatchdogRequest):
+    if isinstance(request, CycleRequest | SetWatchdogRequest):
         return True
-    return isinstance(request, p.ChipRequest) and request.op in _FEEDING_CHIP_OPS
+    return isinstance(request, ChipRequest) and request.op in _FEEDING_CHIP_OPS
 
 
-def takes_control(request: p.Request) -> bool:
+def takes_control(request: Request) -> bool:
     """Whether ``request`` ends the watchdog's own stop sequence: CYCLE, or STT or RESET to a
     chip (an LTRJ only loads; nothing moves until STT)."""
-    if isinstance(request, p.CycleRequest):
+    if isinstance(request, CycleRequest):
         return True
-    return isinstance(request, p.ChipRequest) and request.op in _CONTROL_CHIP_OPS
+    return isinstance(request, ChipRequest) and request.op in _CONTROL_CHIP_OPS
 
 
 def _saturate_i32(value: float) -> int:
@@ -176,7 +209,7 @@ def sim_truth_words(world: EmulatedWorld) -> tuple[int, int, int]:
 
 def _crc_ok(buf: bytearray, length: int) -> bool:
     """CRC-16/CCITT-FALSE = binascii.crc_hqx with init 0xFFFF (docs/protocol.md section 3)."""
-    end = p.HEADER_SIZE + length
+    end = HEADER_SIZE + length
     return binascii.crc_hqx(buf[1:end], 0xFFFF) == (buf[end] << 8 | buf[end + 1])
 
 
@@ -186,7 +219,7 @@ class BoardFirmware:
     def __init__(self, world: EmulatedWorld, settings: EmulatorSettings) -> None:
         self.world = world
         self.settings = settings
-        self._can = p.CanReassembler()
+        self._can = CanReassembler()
         self._rx = bytearray()
         self._rx_us: list[int] = []  # when each held byte arrived
         self._scan_reported = False
@@ -198,7 +231,7 @@ class BoardFirmware:
         self._power_on()
 
     def _power_on(self) -> None:
-        self.flags = int(p.BoardFlag.RESET | p.BoardFlag.SIMULATOR)
+        self.flags = int(BoardFlag.RESET | BoardFlag.SIMULATOR)
         self.watchdog_ms = round(self.settings.watchdog_s * 1000.0)
         self._armed = False
         self._last_request_us = 0
@@ -254,8 +287,8 @@ class BoardFirmware:
         self._out.clear()
         return out
 
-    def _send(self, frame: p.Frame) -> None:
-        self._out.append(p.encode_frame(frame))
+    def _send(self, frame: Frame) -> None:
+        self._out.append(encode_frame(frame))
 
     # -- receiver (docs/protocol.md sections 4 and 5) ----------------------------------------
 
@@ -329,18 +362,18 @@ class BoardFirmware:
                 self._damage_crc()
                 self._rx_drop(1)
                 continue
-            frame = p.Frame(rx[2], rx[3], rx[4], bytes(rx[p.HEADER_SIZE : p.HEADER_SIZE + length]))
+            frame = Frame(rx[2], rx[3], rx[4], bytes(rx[HEADER_SIZE : HEADER_SIZE + length]))
             self._rx_drop(total)
             reply = self._handle(frame)
             if reply is not None:
                 self._send(reply)
             self._after_reply()
 
-    def _damage_reply(self, seq: int, addr: int, op: int, result: p.Result) -> None:
-        if addr > p.Target.AXIS1:
+    def _damage_reply(self, seq: int, addr: int, op: int, result: Result) -> None:
+        if addr > Target.AXIS1:
             return  # the header itself is damaged: nobody to answer
         self.error_replies += 1
-        self._send(p.reply_frame(p.Frame(seq, addr, op), p.ErrorReply(int(result))))
+        self._send(reply_frame(Frame(seq, addr, op), ErrorReply(int(result))))
 
     def _damage_crc(self) -> None:
         if self._scan_reported:
@@ -349,7 +382,7 @@ class BoardFirmware:
         self.crc_errors += 1
         if self._scan_answers:
             rx = self._rx
-            self._damage_reply(rx[2], rx[3], rx[4], p.Result.BAD_CRC)
+            self._damage_reply(rx[2], rx[3], rx[4], Result.BAD_CRC)
 
     def _damage_oversized(self) -> None:
         """An oversized LEN: answered 0x02 with the three bytes after LEN as SEQ ADDR OP once
@@ -362,7 +395,7 @@ class BoardFirmware:
             return
         bad = _BadLength(bytearray(self._rx[2:5]), self._rx_us[0])
         if len(bad.header) == 3:
-            self._damage_reply(bad.header[0], bad.header[1], bad.header[2], p.Result.BAD_LENGTH)
+            self._damage_reply(bad.header[0], bad.header[1], bad.header[2], Result.BAD_LENGTH)
         else:
             self._bad_lengths.append(bad)
 
@@ -375,7 +408,7 @@ class BoardFirmware:
                 continue
             bad.header += data[: 3 - len(bad.header)]
             if len(bad.header) == 3:
-                self._damage_reply(bad.header[0], bad.header[1], bad.header[2], p.Result.BAD_LENGTH)
+                self._damage_reply(bad.header[0], bad.header[1], bad.header[2], Result.BAD_LENGTH)
             else:
                 waiting.append(bad)
         self._bad_lengths = waiting
@@ -389,7 +422,7 @@ class BoardFirmware:
 
         Identifiers outside the mapping's table are other nodes' traffic: ignored, never
         answered (an 0x03 reply would put frames on identifiers this board does not own)."""
-        if not p.is_protocol_can_id(arbitration_id):
+        if not is_protocol_can_id(arbitration_id):
             self.ignored_frames += 1
             return []
         frame = self._can.feed(arbitration_id, bytes(data), now_s)
@@ -400,32 +433,32 @@ class BoardFirmware:
         self._after_reply()
         if reply is None:
             return []
-        return [(f.arbitration_id, f.data) for f in p.can_frames(reply)]
+        return [(f.arbitration_id, f.data) for f in can_frames(reply)]
 
     # -- requests ------------------------------------------------------------------------------
 
-    def _handle(self, frame: p.Frame) -> p.Frame | None:
+    def _handle(self, frame: Frame) -> Frame | None:
         """Execute one CRC-valid frame; the reply frame, or None for a frame that is a reply."""
         if frame.is_reply:
             self.ignored_frames += 1
             return None
         self.frames_received += 1
         try:
-            request = p.decode_request(frame)
+            request = decode_request(frame)
         except ProtocolError as err:
             self.error_replies += 1
-            result = err.result if err.result is not None else p.Result.UNKNOWN
-            return p.reply_frame(frame, p.ErrorReply(int(result)))
+            result = err.result if err.result is not None else Result.UNKNOWN
+            return reply_frame(frame, ErrorReply(int(result)))
         if feeds_watchdog(request):
             self._armed = True
             self._last_request_us = self._now_us
             if takes_control(request):
                 self.watchdog = WatchdogState.IDLE
         reply = self._execute(request)
-        if isinstance(reply, p.ErrorReply):
+        if isinstance(reply, ErrorReply):
             self.error_replies += 1
-        self._reset_after_reply = isinstance(request, p.BoardResetRequest)
-        return p.reply_frame(frame, reply)
+        self._reset_after_reply = isinstance(request, BoardResetRequest)
+        return reply_frame(frame, reply)
 
     def _after_reply(self) -> None:
         """BOARD_RESET after its reply: RESET to both chips, the board back to power-on."""
@@ -435,58 +468,58 @@ class BoardFirmware:
                 _lm_command(chip, Command.RESET)
             self._power_on()
 
-    def _execute(self, request: p.Request) -> p.Reply:
-        if isinstance(request, p.ChipRequest):
+    def _execute(self, request: Request) -> Reply:
+        if isinstance(request, ChipRequest):
             return self._chip_request(request)
-        if isinstance(request, p.CycleRequest):
+        if isinstance(request, CycleRequest):
             return self._cycle(request)
-        if isinstance(request, p.ReadEncodersRequest):
+        if isinstance(request, ReadEncodersRequest):
             return self._encoders()
-        if isinstance(request, p.PingRequest):
-            return p.PingReply(
-                p.PROTOCOL_VERSION, FIRMWARE_MAJOR, FIRMWARE_MINOR, int(p.PingFlag.SIMULATOR)
+        if isinstance(request, PingRequest):
+            return PingReply(
+                PROTOCOL_VERSION, FIRMWARE_MAJOR, FIRMWARE_MINOR, int(PingFlag.SIMULATOR)
             )
-        if isinstance(request, p.SetWatchdogRequest):
+        if isinstance(request, SetWatchdogRequest):
             self.watchdog_ms = request.period_ms
-            return p.AckReply()
-        if isinstance(request, p.BoardStatusRequest):
-            return p.BoardStatusReply(
+            return AckReply()
+        if isinstance(request, BoardStatusRequest):
+            return BoardStatusReply(
                 self.flags,
                 self.watchdog_ms,
                 self.frames_received & _U32,
                 self.crc_errors & _U32,
             )
-        if isinstance(request, p.ClearFlagsRequest):
-            self.flags &= ~request.mask | int(p.BoardFlag.SIMULATOR)
-            return p.ClearFlagsReply(self.flags)
-        if isinstance(request, p.SimTruthRequest):
+        if isinstance(request, ClearFlagsRequest):
+            self.flags &= ~request.mask | int(BoardFlag.SIMULATOR)
+            return ClearFlagsReply(self.flags)
+        if isinstance(request, SimTruthRequest):
             x_um, y_um, theta_urad = sim_truth_words(self.world)
-            return p.SimTruthReply(x_um, y_um, theta_urad, self._now_us & _U32)
-        return p.AckReply()  # BOARD_RESET: acknowledged, then done by _after_reply
+            return SimTruthReply(x_um, y_um, theta_urad, self._now_us & _U32)
+        return AckReply()  # BOARD_RESET: acknowledged, then done by _after_reply
 
     def _chip(self, axis: int) -> Lm629Chip:
         return self.world.chips[axis]
 
-    def _chip_request(self, request: p.ChipRequest) -> p.Reply:
+    def _chip_request(self, request: ChipRequest) -> Reply:
         chip = self._chip(request.axis)
         if request.op == RDSTAT_OP:
             status = chip.read_status()
             if status & _BUSY:
-                return p.ErrorReply(_BUSY_TIMEOUT, status)
-            return p.ChipReply(bytes((status,)))
+                return ErrorReply(_BUSY_TIMEOUT, status)
+            return ChipReply(bytes((status,)))
         result, status, data = _lm_command(chip, request.op, request.data)
         if result != _OK:
-            return p.ErrorReply(result, status)
-        return p.ChipReply(data)
+            return ErrorReply(result, status)
+        return ChipReply(data)
 
-    def _cycle(self, request: p.CycleRequest) -> p.Reply:
+    def _cycle(self, request: CycleRequest) -> Reply:
         """CYCLE: for each axis LTRJ (velocity mode, forward = sign >= 0, |word|) then STT if the
         chip accepted it; both axes are commanded even if one fails; then the positions.
 
         An axis the LM629 turned off for excessive position error (LPES: status bits 5 and 7)
         is not restarted: STT would turn its motor back on at the next cycle and hide the trip.
         The reply shows its status; RESET (``Board.configure``) brings it back."""
-        error: p.ErrorReply | None = None
+        error: ErrorReply | None = None
         for axis, word in enumerate((request.velocity0_word, request.velocity1_word)):
             chip = self._chip(axis)
             status = chip.read_status()
@@ -498,24 +531,24 @@ class BoardFirmware:
                 prefix = _LTRJ_FORWARD if word >= 0 else _LTRJ_REVERSE
                 result, status = _trajectory(chip, prefix + abs(word).to_bytes(4, "big"))
             if result != _OK and error is None:
-                error = p.ErrorReply(result, status)
+                error = ErrorReply(result, status)
         return error or self._encoders()
 
-    def _encoders(self) -> p.Reply:
+    def _encoders(self) -> Reply:
         """RDRP of both chips, then both status bytes, and the board time of the request."""
         positions = []
         for chip in self.world.chips:
             result, status, data = _lm_command(chip, Command.RDRP)
             if result != _OK:
-                return p.ErrorReply(result, status)
+                return ErrorReply(result, status)
             positions.append(int.from_bytes(data, "big", signed=True))
         statuses = []
         for chip in self.world.chips:
             status = chip.read_status()
             if status & _BUSY:
-                return p.ErrorReply(_BUSY_TIMEOUT, status)
+                return ErrorReply(_BUSY_TIMEOUT, status)
             statuses.append(status)
-        return p.EncodersReply(
+        return EncodersReply(
             self._now_us & _U32, positions[0], positions[1], statuses[0], statuses[1], self.flags
         )
 
@@ -542,7 +575,7 @@ class BoardFirmware:
             self._poll_stop()
 
     def _trip(self) -> None:
-        self.flags |= int(p.BoardFlag.WATCHDOG_EXPIRED)
+        self.flags |= int(BoardFlag.WATCHDOG_EXPIRED)
         self.watchdog_trips += 1
         self.watchdog = WatchdogState.STOPPING
         self._stop_started_us = self._now_us

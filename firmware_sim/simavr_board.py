@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
-from amr_hil_drivers.protocol import Frame, FrameDecoder
+from amr_hil_drivers.framing import Frame, FrameDecoder
 from amr_hil_firmware_sim.errors import EmulatorError
 from amr_hil_firmware_sim.lockstep import install_url_handler
 

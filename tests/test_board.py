@@ -37,6 +37,7 @@ from amr_hil_drivers.board import (
     CycleReply,
     EncoderReading,
 )
+from amr_hil_drivers.codes import BoardFlag, Result
 from amr_hil_drivers.errors import (
     BoardError,
     ExchangeMissed,
@@ -44,16 +45,13 @@ from amr_hil_drivers.errors import (
     LinkTimeout,
     PortOpenError,
 )
-from amr_hil_drivers.lm629 import Command, Status, encode_rsti
-from amr_hil_drivers.protocol import (
-    RDSTAT_OP,
-    BoardFlag,
+from amr_hil_drivers.lm629 import RDSTAT_OP, Command, Status, encode_rsti
+from amr_hil_drivers.messages import (
     ChipRequest,
     ClearFlagsRequest,
     CycleRequest,
     EncodersReply,
     ReadEncodersRequest,
-    Result,
     SetWatchdogRequest,
 )
 

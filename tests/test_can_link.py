@@ -18,17 +18,16 @@ import pytest
 from helpers import PATIENT_S, TIMEOUT_S, CanResponder, FakeBoard
 
 from amr_hil_drivers.can_link import CanLink
+from amr_hil_drivers.can_mapping import CanReassembler, can_frames
+from amr_hil_drivers.codes import PingFlag
 from amr_hil_drivers.errors import LinkFault, LinkTimeout, PortOpenError
-from amr_hil_drivers.protocol import (
-    CanReassembler,
+from amr_hil_drivers.messages import (
     CycleRequest,
     EncodersReply,
-    PingFlag,
     PingReply,
     PingRequest,
     ReadEncodersRequest,
     SetWatchdogRequest,
-    can_frames,
 )
 
 _channels = itertools.count()

@@ -18,9 +18,10 @@ from helpers.firmwares import with_firmware
 
 from amr_hil.config import BoardConfig, Config
 from amr_hil.settings import board_settings, emulator_settings, wheel_units
-from amr_hil_drivers import protocol as p
 from amr_hil_drivers.board import Board, CycleReply
+from amr_hil_drivers.codes import BoardFlag, BoardOp, Result
 from amr_hil_drivers.errors import BoardError
+from amr_hil_drivers.framing import SYNC, Frame, FrameDecoder, encode_frame
 from amr_hil_drivers.lm629 import (
     Command,
     Filter,
@@ -28,6 +29,16 @@ from amr_hil_drivers.lm629 import (
     encode_lfil,
     encode_ltrj,
     velocity_trajectory,
+)
+from amr_hil_drivers.messages import (
+    CycleRequest,
+    EncodersReply,
+    ErrorReply,
+    PingReply,
+    PingRequest,
+    ReadEncodersRequest,
+    decode_reply,
+    encode_request,
 )
 from amr_hil_firmware_sim.pty_server import (
     CATCH_UP_FIRST,
@@ -151,7 +162,7 @@ def test_watchdog_over_the_pty_stops_the_wheels(pty_board: str) -> None:
         while later.board_time_us - first.board_time_us < 190_000 and time.monotonic() < give_up:
             time.sleep(0.05)
             later = board.read_encoders()
-        assert first.board_flags & p.BoardFlag.WATCHDOG_EXPIRED
+        assert first.board_flags & BoardFlag.WATCHDOG_EXPIRED
         assert first.left_status & Status.MOTOR_OFF and first.right_status & Status.MOTOR_OFF
         assert abs(later.left_counts - first.left_counts) <= 2
         assert later.board_time_us - first.board_time_us >= 190_000
@@ -161,11 +172,11 @@ def test_malformed_frames_get_documented_replies_and_the_board_keeps_serving(
     pty_board: str,
 ) -> None:
     port = serial.Serial(pty_board, timeout=0.05)
-    decoder = p.FrameDecoder()
+    decoder = FrameDecoder()
 
-    def exchange(data: bytes, expect: int) -> list[p.Frame]:
+    def exchange(data: bytes, expect: int) -> list[Frame]:
         port.write(data)
-        frames: list[p.Frame] = []
+        frames: list[Frame] = []
         deadline = time.monotonic() + 2.0
         while len(frames) < expect and time.monotonic() < deadline:
             frames += decoder.feed(port.read(64), time.monotonic())
@@ -173,23 +184,23 @@ def test_malformed_frames_get_documented_replies_and_the_board_keeps_serving(
         frames += decoder.feed(port.read(port.in_waiting), time.monotonic())
         return frames
 
-    bad_crc = bytearray(p.encode_request(p.PingRequest(), 11))
+    bad_crc = bytearray(encode_request(PingRequest(), 11))
     bad_crc[-2] ^= 0xFF
     cases = [
-        (bytes(bad_crc), 11, p.Result.BAD_CRC),
-        (bytes([p.SYNC, 99, 12, 0, 1]), 12, p.Result.BAD_LENGTH),
-        (p.encode_frame(p.Frame(13, 0, int(p.BoardOp.PING), b"\x01\x02")), 13, p.Result.BAD_LENGTH),
-        (p.encode_frame(p.Frame(14, 0, 0x42)), 14, p.Result.UNKNOWN),
-        (p.encode_frame(p.Frame(15, 2, 0x10)), 15, p.Result.UNKNOWN),
+        (bytes(bad_crc), 11, Result.BAD_CRC),
+        (bytes([SYNC, 99, 12, 0, 1]), 12, Result.BAD_LENGTH),
+        (encode_frame(Frame(13, 0, int(BoardOp.PING), b"\x01\x02")), 13, Result.BAD_LENGTH),
+        (encode_frame(Frame(14, 0, 0x42)), 14, Result.UNKNOWN),
+        (encode_frame(Frame(15, 2, 0x10)), 15, Result.UNKNOWN),
     ]
     try:
         for data, seq, result in cases:
             (reply,) = exchange(data, 1)
-            assert reply.seq == seq and p.decode_reply(reply) == p.ErrorReply(int(result))
+            assert reply.seq == seq and decode_reply(reply) == ErrorReply(int(result))
         assert exchange(bytes(range(0x00, 0xA0)) + b"\xff" * 50, 1) == []  # garbage: no reply
         time.sleep(0.05)  # let a partial frame in the garbage time out
-        (ping,) = exchange(p.encode_request(p.PingRequest(), 16), 1)
-        assert ping.seq == 16 and isinstance(p.decode_reply(ping), p.PingReply)
+        (ping,) = exchange(encode_request(PingRequest(), 16), 1)
+        assert ping.seq == 16 and isinstance(decode_reply(ping), PingReply)
     finally:
         port.close()
     with Board.open_serial(pty_board, board_settings(STALL_TOLERANT)) as board:
@@ -203,7 +214,7 @@ def test_a_reset_mid_run_is_visible_through_the_pty(pty_board: str) -> None:
         assert _run(board, 0.3, 0.3, 0.3)[-1].left_counts > 500
         board.reset()
         reading = board.read_encoders()
-        assert reading.board_flags & p.BoardFlag.RESET and reading.left_status & Status.MOTOR_OFF
+        assert reading.board_flags & BoardFlag.RESET and reading.left_status & Status.MOTOR_OFF
         with pytest.raises(BoardError, match="reset"):
             board.cycle(0.3, 0.3)
 
@@ -222,7 +233,7 @@ def test_reset_re_homes_both_chips_through_the_pty(pty_board: str) -> None:
         assert abs(at_rest.left_counts) > 500 and abs(at_rest.right_counts) > 500
         board.reset()
         reading = board.read_encoders()
-        assert reading.board_flags & p.BoardFlag.RESET
+        assert reading.board_flags & BoardFlag.RESET
         assert abs(reading.left_counts) <= 2 and abs(reading.right_counts) <= 2
 
 
@@ -256,24 +267,24 @@ def test_frames_waiting_after_a_stall_restart_the_watchdog_before_it_is_checked(
     settings = emulator_settings(with_firmware(Config(board=BoardConfig(watchdog_s=0.1)), firmware))
     board = RealTimeBoard(settings, monotonic=lambda: fake[0])
     pty = open_raw_pty()
-    decoder = p.FrameDecoder()
+    decoder = FrameDecoder()
 
-    def cycle_reply(seq: int) -> p.EncodersReply:
+    def cycle_reply(seq: int) -> EncodersReply:
         for frame in decoder.feed(os.read(pty.slave_fd, 4096), 0.0):
-            reply = p.decode_reply(frame)
-            assert isinstance(reply, p.EncodersReply) and frame.seq == seq
+            reply = decode_reply(frame)
+            assert isinstance(reply, EncodersReply) and frame.seq == seq
             return reply
         raise AssertionError("no reply")
 
     try:
-        os.write(pty.slave_fd, p.encode_request(p.CycleRequest(0, 0), 1))  # arms the watchdog
+        os.write(pty.slave_fd, encode_request(CycleRequest(0, 0), 1))  # arms the watchdog
         assert serve_step(board, pty.master_fd, board.receive)
         cycle_reply(1)
-        os.write(pty.slave_fd, p.encode_request(p.CycleRequest(0, 0), 2))  # sent in time
+        os.write(pty.slave_fd, encode_request(CycleRequest(0, 0), 2))  # sent in time
         fake[0] += 0.35  # ... but the server only runs again 0.35 s later
         assert serve_step(board, pty.master_fd, board.receive)
         reply = cycle_reply(2)
-        assert not reply.flags & p.BoardFlag.WATCHDOG_EXPIRED
+        assert not reply.flags & BoardFlag.WATCHDOG_EXPIRED
         assert board.firmware.watchdog_trips == 0
         assert board.samples_done == board.samples_due(board.elapsed_s())  # caught up after it
         fake[0] += 0.35  # nothing sent this time: it expires
@@ -313,14 +324,14 @@ def test_a_backlog_runs_before_the_reply_unless_it_is_long(firmware: str, stall_
         fake[0] += 0.3
         assert serve_step(board, pty.master_fd, board.receive)
         before = world.chips[0].position
-        os.write(pty.slave_fd, p.encode_request(p.ReadEncodersRequest(), 1))
+        os.write(pty.slave_fd, encode_request(ReadEncodersRequest(), 1))
         fake[0] += stall_s
         request_s = board.elapsed_s()
         seen.clear()
         assert serve_step(board, pty.master_fd, board.receive)
-        (frame,) = p.FrameDecoder().feed(os.read(pty.slave_fd, 4096), 0.0)
-        reply = p.decode_reply(frame)
-        assert isinstance(reply, p.EncodersReply)
+        (frame,) = FrameDecoder().feed(os.read(pty.slave_fd, 4096), 0.0)
+        reply = decode_reply(frame)
+        assert isinstance(reply, EncodersReply)
         assert reply.board_time_us == round(request_s * 1e6)
         assert len(seen) == 1 and seen[0] > before + 100  # one catch-up run: the whole backlog
         expected = seen[0] if stall_s <= CATCH_UP_FIRST * board.sample_period_s else before

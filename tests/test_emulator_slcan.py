@@ -16,8 +16,10 @@ from helpers.firmwares import with_firmware
 
 from amr_hil.config import Config
 from amr_hil.settings import board_settings, emulator_settings, wheel_units
-from amr_hil_drivers import protocol as p
 from amr_hil_drivers.board import Board
+from amr_hil_drivers.can_mapping import CanReassembler, can_frames
+from amr_hil_drivers.codes import BoardFlag
+from amr_hil_drivers.messages import PingReply, PingRequest, decode_reply, request_frame
 from amr_hil_firmware_sim.pty_server import RealTimeBoard, serving_in_thread
 from amr_hil_firmware_sim.slcan_server import BELL, OK, SlcanAdapter, format_frame
 
@@ -97,14 +99,14 @@ def slcan_pty(firmware: str) -> Iterator[str]:
 def test_python_can_slcan_talks_to_the_board_unchanged(slcan_pty: str) -> None:
     bus = can.Bus(interface="slcan", channel=slcan_pty, sleep_after_open=0, bitrate=1_000_000)
     try:
-        (piece,) = p.can_frames(p.request_frame(p.PingRequest(), 5))
+        (piece,) = can_frames(request_frame(PingRequest(), 5))
         bus.send(can.Message(arbitration_id=piece.arbitration_id, data=piece.data,
                              is_extended_id=False))
         msg = bus.recv(timeout=2.0)
         assert msg is not None and not msg.is_extended_id
-        frame = p.CanReassembler().feed(msg.arbitration_id, bytes(msg.data))
+        frame = CanReassembler().feed(msg.arbitration_id, bytes(msg.data))
         assert frame is not None and frame.seq == 5
-        assert isinstance(p.decode_reply(frame), p.PingReply)
+        assert isinstance(decode_reply(frame), PingReply)
     finally:
         bus.shutdown()
 
@@ -126,7 +128,7 @@ def test_board_over_slcan_velocity_step_and_reset(slcan_pty: str) -> None:
             time.sleep(max(0.0, deadline - time.monotonic()))
         board.reset()
         reset = board.read_encoders()
-    assert reset.board_flags & p.BoardFlag.RESET
+    assert reset.board_flags & BoardFlag.RESET
     velocity = units.velocity_word(0.3) / 65536
     late = [r for r in replies if r.board_time_us - replies[0].board_time_us > 350_000]
     samples = (late[-1].board_time_us - late[0].board_time_us) / 256.0
@@ -148,7 +150,7 @@ def test_cli_slcan_serves_python_can_and_exits_0_on_sigterm(firmware: str) -> No
         path = proc.stdout.readline().strip()
         with Board.open_can("slcan", path, board_settings(Config())) as board:
             assert board.ping().simulator
-            assert board.read_encoders().board_flags & p.BoardFlag.SIMULATOR
+            assert board.read_encoders().board_flags & BoardFlag.SIMULATOR
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(10) == 0
         assert proc.stderr is not None and "Traceback" not in proc.stderr.read()

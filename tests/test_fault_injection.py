@@ -20,8 +20,9 @@ from amr_hil.settings import board_settings, emulator_settings
 from amr_hil_drivers.board import Board
 from amr_hil_drivers.clock import LockstepLinkClock
 from amr_hil_drivers.errors import LinkTimeout, PortOpenError
-from amr_hil_drivers.protocol import LinkStats, PingReply, PingRequest
+from amr_hil_drivers.messages import PingReply, PingRequest
 from amr_hil_drivers.serial_link import SerialLink
+from amr_hil_drivers.stats import LinkStats
 from amr_hil_firmware_sim.can_faulty import FaultyBus, parse_channel
 from amr_hil_firmware_sim.faults import FaultSpec, FaultSpecError, FaultyLine
 from amr_hil_firmware_sim.lockstep import LockstepBoard, install_url_handler

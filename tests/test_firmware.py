@@ -1,6 +1,6 @@
 """BoardFirmware (firmware_sim/firmware.py) against docs/protocol.md, through the shared codec.
 
-The firmware is driven directly (no front end): requests are encoded with amr_hil_drivers.protocol,
+The firmware is driven directly (no front end): requests are encoded with amr_hil_drivers.messages,
 replies decoded with it, and the world is advanced by hand, so every test is exact.
 """
 
@@ -15,8 +15,11 @@ from hypothesis import strategies as st
 
 from amr_hil.config import BoardConfig, Config, EmulatorConfig
 from amr_hil.settings import emulator_settings
-from amr_hil_drivers import protocol as p
+from amr_hil_drivers.can_mapping import CanReassembler, can_frames
+from amr_hil_drivers.codes import PROTOCOL_VERSION, BoardFlag, BoardOp, PingFlag, Result
+from amr_hil_drivers.framing import MAX_FRAME, SYNC, Frame, FrameDecoder, encode_frame
 from amr_hil_drivers.lm629 import (
+    RDSTAT_OP,
     Command,
     Filter,
     Status,
@@ -25,11 +28,35 @@ from amr_hil_drivers.lm629 import (
     encode_ltrj,
     velocity_trajectory,
 )
+from amr_hil_drivers.messages import (
+    AckReply,
+    BoardResetRequest,
+    BoardStatusReply,
+    BoardStatusRequest,
+    ChipReply,
+    ChipRequest,
+    ClearFlagsReply,
+    ClearFlagsRequest,
+    CycleRequest,
+    EncodersReply,
+    ErrorReply,
+    PingReply,
+    PingRequest,
+    ReadEncodersRequest,
+    Reply,
+    Request,
+    SetWatchdogRequest,
+    SimTruthReply,
+    SimTruthRequest,
+    decode_reply,
+    encode_request,
+    request_frame,
+)
 from amr_hil_firmware_sim.firmware import STOP_POLL_S, WatchdogState
 from amr_hil_firmware_sim.firmwares import make_firmware
 from amr_hil_firmware_sim.world import EmulatedWorld
 
-DOCUMENTED_RESULTS = {int(r) for r in p.Result}
+DOCUMENTED_RESULTS = {int(r) for r in Result}
 pytestmark = pytest.mark.parametrize("firmware", FIRMWARES)  # every test, both firmwares
 
 
@@ -40,24 +67,24 @@ class Host:
         self.config = with_firmware(config or Config(), firmware)
         self.world = EmulatedWorld(emulator_settings(self.config))
         self.fw = make_firmware(self.world, self.world.settings)
-        self.decoder = p.FrameDecoder()
+        self.decoder = FrameDecoder()
         self.now_s = 0.0
 
-    def raw(self, data: bytes) -> list[p.Frame]:
+    def raw(self, data: bytes) -> list[Frame]:
         return self.decoder.feed(self.fw.receive(data, self.now_s))
 
-    def frame(self, frame: p.Frame) -> p.Frame:
-        replies = self.raw(p.encode_frame(frame))
+    def frame(self, frame: Frame) -> Frame:
+        replies = self.raw(encode_frame(frame))
         assert len(replies) == 1, replies
         return replies[0]
 
-    def request(self, request: p.Request, seq: int = 1) -> p.Reply:
-        reply = self.frame(p.request_frame(request, seq))
+    def request(self, request: Request, seq: int = 1) -> Reply:
+        reply = self.frame(request_frame(request, seq))
         assert reply.seq == seq
-        return p.decode_reply(reply)
+        return decode_reply(reply)
 
-    def chip(self, axis: int, command: int, data: bytes = b"") -> p.Reply:
-        return self.request(p.ChipRequest(axis, int(command), data))
+    def chip(self, axis: int, command: int, data: bytes = b"") -> Reply:
+        return self.request(ChipRequest(axis, int(command), data))
 
     def configure(self) -> None:
         """What amr_hil_drivers.board.Board.configure sends, per axis (DS "Initialization")."""
@@ -73,7 +100,7 @@ class Host:
                 (Command.LTRJ, encode_ltrj(velocity_trajectory(0, accel))),
                 (Command.STT, b""),
             ):
-                assert isinstance(self.chip(axis, command, data), p.ChipReply)
+                assert isinstance(self.chip(axis, command, data), ChipReply)
 
     def advance_to(self, t_s: float) -> None:
         """Run the world and the firmware's ticks (every 1 ms) up to ``t_s``."""
@@ -82,85 +109,85 @@ class Host:
             self.world.advance_to(self.now_s)
             assert self.fw.tick(self.now_s) == b""
 
-    def encoders(self) -> p.EncodersReply:
-        reply = self.request(p.ReadEncodersRequest())
-        assert isinstance(reply, p.EncodersReply)
+    def encoders(self) -> EncodersReply:
+        reply = self.request(ReadEncodersRequest())
+        assert isinstance(reply, EncodersReply)
         return reply
 
 
 def test_ping_says_simulator_and_protocol_version(firmware: str) -> None:
-    reply = Host(firmware).request(p.PingRequest(), seq=42)
-    assert reply == p.PingReply(p.PROTOCOL_VERSION, 1, 0, int(p.PingFlag.SIMULATOR))
+    reply = Host(firmware).request(PingRequest(), seq=42)
+    assert reply == PingReply(PROTOCOL_VERSION, 1, 0, int(PingFlag.SIMULATOR))
 
 
 def test_power_on_flags_reset_and_simulator_and_clear_keeps_simulator(firmware: str) -> None:
     host = Host(firmware)
-    assert host.encoders().flags == int(p.BoardFlag.RESET | p.BoardFlag.SIMULATOR)
-    cleared = host.request(p.ClearFlagsRequest(0xFF))
-    assert cleared == p.ClearFlagsReply(int(p.BoardFlag.SIMULATOR))
+    assert host.encoders().flags == int(BoardFlag.RESET | BoardFlag.SIMULATOR)
+    cleared = host.request(ClearFlagsRequest(0xFF))
+    assert cleared == ClearFlagsReply(int(BoardFlag.SIMULATOR))
 
 
 def test_bad_crc_is_answered_with_the_sequence_number_it_arrived_with(firmware: str) -> None:
     host = Host(firmware)
-    wire = bytearray(p.encode_request(p.PingRequest(), seq=77))
+    wire = bytearray(encode_request(PingRequest(), seq=77))
     wire[-1] ^= 0x01
     (reply,) = host.raw(bytes(wire))
-    assert (reply.seq, reply.addr, reply.op) == (77, 0x80, int(p.BoardOp.PING))
-    assert p.decode_reply(reply) == p.ErrorReply(int(p.Result.BAD_CRC))
-    status = host.request(p.BoardStatusRequest())
-    assert isinstance(status, p.BoardStatusReply) and status.crc_errors == 1
+    assert (reply.seq, reply.addr, reply.op) == (77, 0x80, int(BoardOp.PING))
+    assert decode_reply(reply) == ErrorReply(int(Result.BAD_CRC))
+    status = host.request(BoardStatusRequest())
+    assert isinstance(status, BoardStatusReply) and status.crc_errors == 1
 
 
 def test_length_above_64_is_answered_bad_length(firmware: str) -> None:
     host = Host(firmware)
-    (reply,) = host.raw(bytes([p.SYNC, 65, 9, 0x00, 0x01]) + bytes(20))
+    (reply,) = host.raw(bytes([SYNC, 65, 9, 0x00, 0x01]) + bytes(20))
     assert (reply.seq, reply.op) == (9, 0x01)
-    assert p.decode_reply(reply) == p.ErrorReply(int(p.Result.BAD_LENGTH))
+    assert decode_reply(reply) == ErrorReply(int(Result.BAD_LENGTH))
 
 
 def test_documented_error_replies(firmware: str) -> None:
     host = Host(firmware)
     cases = [
-        (p.Frame(1, 0, int(p.BoardOp.PING), b"\x00"), p.Result.BAD_LENGTH),
-        (p.Frame(2, 0, int(p.BoardOp.CYCLE), bytes(7)), p.Result.BAD_LENGTH),
-        (p.Frame(3, 0, 0x55), p.Result.UNKNOWN),
-        (p.Frame(4, 3, 0x01), p.Result.UNKNOWN),
-        (p.Frame(5, 1, 0x10), p.Result.UNKNOWN),
-        (p.Frame(6, 2, int(Command.LTRJ), bytes.fromhex("0008")), p.Result.BAD_LENGTH),
-        (p.Frame(7, 1, int(Command.STT), b"\x00\x00"), p.Result.BAD_LENGTH),
+        (Frame(1, 0, int(BoardOp.PING), b"\x00"), Result.BAD_LENGTH),
+        (Frame(2, 0, int(BoardOp.CYCLE), bytes(7)), Result.BAD_LENGTH),
+        (Frame(3, 0, 0x55), Result.UNKNOWN),
+        (Frame(4, 3, 0x01), Result.UNKNOWN),
+        (Frame(5, 1, 0x10), Result.UNKNOWN),
+        (Frame(6, 2, int(Command.LTRJ), bytes.fromhex("0008")), Result.BAD_LENGTH),
+        (Frame(7, 1, int(Command.STT), b"\x00\x00"), Result.BAD_LENGTH),
         (
-            p.Frame(8, 0, int(p.BoardOp.CYCLE), (0x40000000).to_bytes(4, "big") + bytes(4)),
-            p.Result.BAD_VALUE,
+            Frame(8, 0, int(BoardOp.CYCLE), (0x40000000).to_bytes(4, "big") + bytes(4)),
+            Result.BAD_VALUE,
         ),
     ]
     for frame, result in cases:
         reply = host.frame(frame)
         assert (reply.seq, reply.addr, reply.op) == (frame.seq, frame.addr | 0x80, frame.op)
-        assert p.decode_reply(reply) == p.ErrorReply(int(result)), frame
-    assert isinstance(host.request(p.PingRequest()), p.PingReply)
+        assert decode_reply(reply) == ErrorReply(int(result)), frame
+    assert isinstance(host.request(PingRequest()), PingReply)
 
 
 def test_chip_command_error_carries_the_status_byte(firmware: str) -> None:
     host = Host(firmware)
     reply = host.chip(0, Command.PORT12)  # LM628 only: the LM629 flags a command error
-    assert isinstance(reply, p.ErrorReply)
-    assert reply.result == p.Result.CHIP_COMMAND_ERROR
+    assert isinstance(reply, ErrorReply)
+    assert reply.result == Result.CHIP_COMMAND_ERROR
     assert reply.status is not None and reply.status & Status.COMMAND_ERROR
-    rdstat = host.chip(0, p.RDSTAT_OP)
-    assert isinstance(rdstat, p.ChipReply) and rdstat.data == bytes((reply.status,))
+    rdstat = host.chip(0, RDSTAT_OP)
+    assert isinstance(rdstat, ChipReply) and rdstat.data == bytes((reply.status,))
 
 
 def test_replies_from_the_host_side_are_ignored(firmware: str) -> None:
     host = Host(firmware)
-    assert host.raw(p.encode_frame(p.Frame(1, 0x80, 0x01, b"\x00"))) == []
+    assert host.raw(encode_frame(Frame(1, 0x80, 0x01, b"\x00"))) == []
     assert host.fw.stats.ignored_frames == 1
 
 
 def test_garbage_around_a_frame_is_skipped(firmware: str) -> None:
     host = Host(firmware)
     rng = random.Random(1)
-    junk = bytes(rng.randrange(256) for _ in range(300)).replace(bytes((p.SYNC,)), b"\x00")
-    replies = host.raw(junk + p.encode_request(p.PingRequest(), 5) + junk)
+    junk = bytes(rng.randrange(256) for _ in range(300)).replace(bytes((SYNC,)), b"\x00")
+    replies = host.raw(junk + encode_request(PingRequest(), 5) + junk)
     assert [(r.seq, r.op) for r in replies] == [(5, 1)]
 
 
@@ -168,8 +195,8 @@ def test_cycle_starts_both_axes_and_reads_after(firmware: str) -> None:
     host = Host(firmware)
     host.configure()
     word = 3 * 65536 // 2  # 1.5 counts/sample
-    reply = host.request(p.CycleRequest(word, -word))
-    assert isinstance(reply, p.EncodersReply)
+    reply = host.request(CycleRequest(word, -word))
+    assert isinstance(reply, EncodersReply)
     assert reply.status0 & Status.MOTOR_OFF == 0 and reply.status1 & Status.MOTOR_OFF == 0
     host.advance_to(1.0)
     reading = host.encoders()
@@ -184,7 +211,7 @@ def test_watchdog_stops_smoothly_then_turns_the_motors_off(firmware: str) -> Non
     config = Config(board=BoardConfig(watchdog_s=0.1))
     host = Host(firmware, config)
     host.configure()
-    host.request(p.CycleRequest(2 * 65536, 2 * 65536))
+    host.request(CycleRequest(2 * 65536, 2 * 65536))
     # 0.01 counts/sample^2: 2 counts/sample after 200 samples (51.2 ms); the last frame was at
     # t = 0, so the watchdog trips at 0.1 s and the smooth stop takes another 200 samples.
     host.advance_to(0.099)
@@ -196,7 +223,7 @@ def test_watchdog_stops_smoothly_then_turns_the_motors_off(firmware: str) -> Non
             stopped_at = host.now_s
     assert stopped_at is not None and 0.1 + 0.050 <= stopped_at <= 0.1 + 0.055
     first = host.encoders()
-    assert first.flags & p.BoardFlag.WATCHDOG_EXPIRED
+    assert first.flags & BoardFlag.WATCHDOG_EXPIRED
     assert first.status0 & Status.MOTOR_OFF and first.status1 & Status.MOTOR_OFF
     # Desired travel: 200 samples up (200 counts) + 190 at 2 counts/sample (380) + 200 samples
     # down (200): 780 counts; the real position follows within the PID's error.
@@ -204,24 +231,24 @@ def test_watchdog_stops_smoothly_then_turns_the_motors_off(firmware: str) -> Non
     host.advance_to(1.0)
     later = host.encoders()
     assert abs(later.position0_counts - first.position0_counts) <= 2
-    assert later.flags & p.BoardFlag.WATCHDOG_EXPIRED  # until cleared
-    cleared = host.request(p.ClearFlagsRequest(int(p.BoardFlag.WATCHDOG_EXPIRED)))
-    assert isinstance(cleared, p.ClearFlagsReply)
-    assert not cleared.flags & p.BoardFlag.WATCHDOG_EXPIRED
+    assert later.flags & BoardFlag.WATCHDOG_EXPIRED  # until cleared
+    cleared = host.request(ClearFlagsRequest(int(BoardFlag.WATCHDOG_EXPIRED)))
+    assert isinstance(cleared, ClearFlagsReply)
+    assert not cleared.flags & BoardFlag.WATCHDOG_EXPIRED
 
 
 def test_watchdog_deadline_and_polls_are_announced_for_lockstep(firmware: str) -> None:
     host = Host(firmware, Config(board=BoardConfig(watchdog_s=0.25)))
     assert host.fw.next_event_s() is None  # not armed before the first frame
     host.now_s = 1.0
-    host.request(p.PingRequest())
+    host.request(PingRequest())
     assert host.fw.next_event_s() is None  # a PING does not arm it: nothing was commanded
     host.chip(0, Command.RESET)
     assert host.fw.next_event_s() == 1.25
     host.fw.tick(1.25)
     assert host.fw.watchdog is WatchdogState.STOPPING
     assert host.fw.next_event_s() == 1.25 + STOP_POLL_S
-    host.request(p.SetWatchdogRequest(0))
+    host.request(SetWatchdogRequest(0))
     host.fw.tick(1.3)
     assert host.fw.watchdog is WatchdogState.STOPPED  # motors were off: stopped at once
     assert host.fw.next_event_s() is None
@@ -233,24 +260,24 @@ def test_only_motion_commands_feed_the_watchdog_a_polling_monitor_does_not(firmw
     # the period after that CYCLE, and the wheels stop.
     host = Host(firmware, Config(board=BoardConfig(watchdog_s=0.2)))
     host.configure()
-    host.request(p.ClearFlagsRequest(0xFF))
-    host.request(p.CycleRequest(2 * 65536, 2 * 65536))
-    polls: list[p.Request] = [
-        p.ReadEncodersRequest(),
-        p.PingRequest(),
-        p.BoardStatusRequest(),
-        p.SimTruthRequest(),
-        p.ChipRequest(0, p.RDSTAT_OP),
-        p.ChipRequest(1, int(Command.RDRP)),
-        p.ClearFlagsRequest(0),
-        p.Frame(9, 0, int(p.BoardOp.CYCLE), (0x40000000).to_bytes(4, "big") + bytes(4)),
+    host.request(ClearFlagsRequest(0xFF))
+    host.request(CycleRequest(2 * 65536, 2 * 65536))
+    polls: list[Request] = [
+        ReadEncodersRequest(),
+        PingRequest(),
+        BoardStatusRequest(),
+        SimTruthRequest(),
+        ChipRequest(0, RDSTAT_OP),
+        ChipRequest(1, int(Command.RDRP)),
+        ClearFlagsRequest(0),
+        Frame(9, 0, int(BoardOp.CYCLE), (0x40000000).to_bytes(4, "big") + bytes(4)),
     ]
     tripped_at = None
     for i in range(40):
         host.advance_to(0.02 * (i + 1))
         poll = polls[i % len(polls)]
-        if isinstance(poll, p.Frame):  # a CYCLE answered 0x06 was not executed: no feed
-            assert p.decode_reply(host.frame(poll)) == p.ErrorReply(int(p.Result.BAD_VALUE))
+        if isinstance(poll, Frame):  # a CYCLE answered 0x06 was not executed: no feed
+            assert decode_reply(host.frame(poll)) == ErrorReply(int(Result.BAD_VALUE))
         else:
             host.request(poll)
         if tripped_at is None and host.fw.watchdog is not WatchdogState.IDLE:
@@ -265,32 +292,32 @@ def test_only_motion_commands_feed_the_watchdog_a_polling_monitor_does_not(firmw
 def test_each_motion_command_restarts_the_watchdog(firmware: str) -> None:
     host = Host(firmware, Config(board=BoardConfig(watchdog_s=0.1)))
     host.configure()
-    host.request(p.ClearFlagsRequest(0xFF))
+    host.request(ClearFlagsRequest(0xFF))
     stop = encode_ltrj(velocity_trajectory(0))
-    feeds: list[p.Request] = [
-        p.CycleRequest(65536, 65536),
-        p.ChipRequest(0, int(Command.LTRJ), stop),
-        p.ChipRequest(1, int(Command.STT)),
-        p.ChipRequest(0, int(Command.RESET)),
-        p.SetWatchdogRequest(100),  # the explicit keep-alive: it starts the period afresh
+    feeds: list[Request] = [
+        CycleRequest(65536, 65536),
+        ChipRequest(0, int(Command.LTRJ), stop),
+        ChipRequest(1, int(Command.STT)),
+        ChipRequest(0, int(Command.RESET)),
+        SetWatchdogRequest(100),  # the explicit keep-alive: it starts the period afresh
     ]
     for i, request in enumerate(feeds * 3):
         host.advance_to(0.08 * (i + 1))
         assert host.fw.watchdog is WatchdogState.IDLE, (i, request)
-        assert not isinstance(host.request(request), p.ErrorReply)
+        assert not isinstance(host.request(request), ErrorReply)
     assert host.fw.next_event_s() == pytest.approx(host.now_s + 0.1, abs=1e-6)
 
 
 def test_board_reset_replies_first_then_resets_the_chips(firmware: str) -> None:
     host = Host(firmware)
     host.configure()
-    host.request(p.ClearFlagsRequest(0xFF))
-    host.request(p.CycleRequest(65536, 65536))
+    host.request(ClearFlagsRequest(0xFF))
+    host.request(CycleRequest(65536, 65536))
     host.advance_to(0.5)
     assert host.encoders().position0_counts > 100
-    assert host.request(p.BoardResetRequest()) == p.AckReply()
+    assert host.request(BoardResetRequest()) == AckReply()
     after = host.encoders()
-    assert after.flags & p.BoardFlag.RESET
+    assert after.flags & BoardFlag.RESET
     assert after.status0 == 0x84 and after.status1 == 0x84  # DS RESET: motor off, complete
     assert abs(after.position0_counts) <= 2  # home = where the chip was reset
 
@@ -298,10 +325,10 @@ def test_board_reset_replies_first_then_resets_the_chips(firmware: str) -> None:
 def test_sim_truth_reports_the_world_pose(firmware: str) -> None:
     host = Host(firmware)
     host.configure()
-    host.request(p.CycleRequest(65536, -65536))  # default wheels: axis 1 mirrored
+    host.request(CycleRequest(65536, -65536))  # default wheels: axis 1 mirrored
     host.advance_to(1.0)
-    truth = host.request(p.SimTruthRequest())
-    assert isinstance(truth, p.SimTruthReply)
+    truth = host.request(SimTruthRequest())
+    assert isinstance(truth, SimTruthReply)
     pose = host.world.truth_pose()
     assert truth.x_um == round(pose.x_m * 1e6) and truth.x_um > 10_000
     assert truth.theta_urad == round(pose.theta_rad * 1e6)
@@ -309,21 +336,21 @@ def test_sim_truth_reports_the_world_pose(firmware: str) -> None:
 
 def test_can_mapping_single_and_multi_segment(firmware: str) -> None:
     host = Host(firmware)
-    reassembler = p.CanReassembler()
+    reassembler = CanReassembler()
 
-    def exchange(request: p.Request, seq: int) -> p.Reply:
-        out: list[p.Frame] = []
-        for piece in p.can_frames(p.request_frame(request, seq)):
+    def exchange(request: Request, seq: int) -> Reply:
+        out: list[Frame] = []
+        for piece in can_frames(request_frame(request, seq)):
             for can_id, data in host.fw.receive_can(piece.arbitration_id, piece.data, 0.0):
                 frame = reassembler.feed(can_id, data, 0.0)
                 if frame is not None:
                     out.append(frame)
         assert len(out) == 1 and out[0].seq == seq
-        return p.decode_reply(out[0])
+        return decode_reply(out[0])
 
-    assert isinstance(exchange(p.PingRequest(), 3), p.PingReply)
-    host_cycle = exchange(p.CycleRequest(65536, 65536), 4)  # 9-byte request, 16-byte reply
-    assert isinstance(host_cycle, p.EncodersReply)
+    assert isinstance(exchange(PingRequest(), 3), PingReply)
+    host_cycle = exchange(CycleRequest(65536, 65536), 4)  # 9-byte request, 16-byte reply
+    assert isinstance(host_cycle, EncodersReply)
     assert host.fw.receive_can(0x7FF, b"\x00", 0.0) == []  # not ours
 
 
@@ -345,19 +372,19 @@ def test_same_commands_same_bytes(firmware: str) -> None:
         host.configure()
         out = []
         for k in range(30):
-            out.append(host.fw.receive(p.encode_request(p.CycleRequest(k * 5000, -k * 3000), k), 0))
+            out.append(host.fw.receive(encode_request(CycleRequest(k * 5000, -k * 3000), k), 0))
             host.advance_to(0.01 * (k + 1))
         return out
 
     assert run() == run()
 
 
-def _reply_results(replies: list[p.Frame]) -> list[int]:
+def _reply_results(replies: list[Frame]) -> list[int]:
     results = []
     for frame in replies:
         assert frame.is_reply
-        reply = p.decode_reply(frame)
-        results.append(reply.result if isinstance(reply, p.ErrorReply) else 0)
+        reply = decode_reply(frame)
+        results.append(reply.result if isinstance(reply, ErrorReply) else 0)
     return results
 
 
@@ -365,7 +392,7 @@ def _flush(host: Host) -> list[int]:
     """Let time pass until every stale partial frame is abandoned (each tick past the frame
     timeout drops one SYNC; a frame found behind it is answered); the results of what came."""
     results = []
-    for _ in range(p.MAX_FRAME):
+    for _ in range(MAX_FRAME):
         host.now_s += 1.0
         results += _reply_results(host.decoder.feed(host.fw.tick(host.now_s)))
         if not host.fw.pending:
@@ -380,20 +407,20 @@ def test_random_bytes_give_only_documented_replies(firmware: str, data: bytes) -
     host = Host(firmware)
     assert set(_reply_results(host.raw(data))) <= DOCUMENTED_RESULTS
     assert set(_flush(host)) <= DOCUMENTED_RESULTS
-    assert isinstance(host.request(p.PingRequest(), seq=200), p.PingReply)
+    assert isinstance(host.request(PingRequest(), seq=200), PingReply)
 
 
 _REQUESTS = [
-    p.PingRequest(),
-    p.ReadEncodersRequest(),
-    p.CycleRequest(123456, -654321),
-    p.BoardStatusRequest(),
-    p.SetWatchdogRequest(500),
-    p.ClearFlagsRequest(3),
-    p.SimTruthRequest(),
-    p.ChipRequest(0, int(Command.LTRJ), encode_ltrj(velocity_trajectory(70000, 650))),
-    p.ChipRequest(1, int(Command.RDRP)),
-    p.ChipRequest(1, p.RDSTAT_OP),
+    PingRequest(),
+    ReadEncodersRequest(),
+    CycleRequest(123456, -654321),
+    BoardStatusRequest(),
+    SetWatchdogRequest(500),
+    ClearFlagsRequest(3),
+    SimTruthRequest(),
+    ChipRequest(0, int(Command.LTRJ), encode_ltrj(velocity_trajectory(70000, 650))),
+    ChipRequest(1, int(Command.RDRP)),
+    ChipRequest(1, RDSTAT_OP),
 ]
 
 
@@ -407,7 +434,7 @@ _REQUESTS = [
 def test_mutated_streams_give_only_documented_replies(
     firmware: str, picks: list[int], flips: list[tuple[int, int]], cuts: list[int]
 ) -> None:
-    stream = bytearray(b"".join(p.encode_request(_REQUESTS[i], n) for n, i in enumerate(picks)))
+    stream = bytearray(b"".join(encode_request(_REQUESTS[i], n) for n, i in enumerate(picks)))
     for where, value in flips:
         stream[where % len(stream)] = value
     for where in cuts:
@@ -419,5 +446,5 @@ def test_mutated_streams_give_only_documented_replies(
     results += _flush(host)
     assert set(results) <= DOCUMENTED_RESULTS
     # Every reply answers a distinct SYNC byte (a frame, a CRC failure or an oversized LEN).
-    assert len(results) <= stream.count(p.SYNC)
-    assert isinstance(host.request(p.PingRequest(), seq=201), p.PingReply)
+    assert len(results) <= stream.count(SYNC)
+    assert isinstance(host.request(PingRequest(), seq=201), PingReply)

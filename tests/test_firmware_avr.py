@@ -25,9 +25,30 @@ import pytest
 
 from amr_hil.config import Config
 from amr_hil.settings import board_settings
-from amr_hil_drivers import protocol as p
+from amr_hil_drivers import messages
 from amr_hil_drivers.board import Board
+from amr_hil_drivers.codes import BoardFlag, PingFlag, Result
+from amr_hil_drivers.framing import Frame, FrameDecoder, encode_frame
 from amr_hil_drivers.lm629 import encode_lpes
+from amr_hil_drivers.messages import (
+    BoardRequest,
+    BoardStatusReply,
+    BoardStatusRequest,
+    ChipReply,
+    ChipRequest,
+    ClearFlagsReply,
+    ClearFlagsRequest,
+    CycleRequest,
+    EncodersReply,
+    ErrorReply,
+    PingReply,
+    PingRequest,
+    ReadEncodersRequest,
+    SetWatchdogRequest,
+    SimTruthReply,
+    decode_reply,
+    encode_request,
+)
 from amr_hil_firmware_sim.simavr_board import (
     BUILD_DIR,
     PORT_DIR,
@@ -41,7 +62,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = json.loads((ROOT / "docs" / "protocol_vectors.json").read_text())
 SERIAL = {v["name"]: v for v in DATA["vectors"] if v["medium"] == "serial"}
 STREAMS = {s["name"]: s for s in DATA["streams"]}
-SIM = int(p.BoardFlag.SIMULATOR)
+SIM = int(BoardFlag.SIMULATOR)
 F_CPU_HZ = 16_000_000
 
 pytestmark = pytest.mark.slow
@@ -88,31 +109,31 @@ def _baud_module() -> Any:
     return module
 
 
-def _reply(board: SimavrBoard, request: bytes, **kwargs: Any) -> p.Frame:
+def _reply(board: SimavrBoard, request: bytes, **kwargs: Any) -> Frame:
     exchange = board.exchange(request, **kwargs)
     assert len(exchange.frames) == 1, f"{request.hex(' ')} -> {exchange.reply.hex(' ')}"
     return exchange.frames[0]
 
 
-def _ok(board: SimavrBoard, message: p.BoardRequest | p.ChipRequest, seq: int = 100) -> Any:
-    reply = p.decode_reply(_reply(board, p.encode_request(message, seq)))
-    assert not isinstance(reply, p.ErrorReply), reply.describe()
+def _ok(board: SimavrBoard, message: BoardRequest | ChipRequest, seq: int = 100) -> Any:
+    reply = decode_reply(_reply(board, encode_request(message, seq)))
+    assert not isinstance(reply, ErrorReply), reply.describe()
     return reply
 
 
 def _message(spec: dict[str, Any]) -> Any:
     fields = {k: bytes.fromhex(v) if isinstance(v, str) else v for k, v in spec["fields"].items()}
-    return getattr(p, spec["type"])(**fields)
+    return getattr(messages, spec["type"])(**fields)
 
 
 def _as_real_board(message: Any) -> Any:
     """A vector reply as a real board gives it: no simulator bit, no SIM_TRUTH."""
-    if isinstance(message, p.PingReply):
-        return dataclasses.replace(message, flags=message.flags & ~p.PingFlag.SIMULATOR)
-    if isinstance(message, p.EncodersReply | p.BoardStatusReply | p.ClearFlagsReply):
+    if isinstance(message, PingReply):
+        return dataclasses.replace(message, flags=message.flags & ~PingFlag.SIMULATOR)
+    if isinstance(message, EncodersReply | BoardStatusReply | ClearFlagsReply):
         return dataclasses.replace(message, flags=message.flags & ~SIM)
-    if isinstance(message, p.SimTruthReply):
-        return p.ErrorReply(p.Result.UNKNOWN)
+    if isinstance(message, SimTruthReply):
+        return ErrorReply(Result.UNKNOWN)
     return message
 
 
@@ -124,7 +145,7 @@ def _hex(name: str) -> bytes:
 
 
 def _clear_flags(board: SimavrBoard) -> None:
-    _ok(board, p.ClearFlagsRequest(0x03))
+    _ok(board, ClearFlagsRequest(0x03))
 
 
 def _encoders_state(board: SimavrBoard) -> None:
@@ -137,7 +158,7 @@ def _encoders_state(board: SimavrBoard) -> None:
 def _cycle_state(board: SimavrBoard) -> None:
     _clear_flags(board)
     for axis in (0, 1):
-        _ok(board, p.ChipRequest(axis, 0x1D, b"\x00\x00"))  # RSTI: clears status bit 2
+        _ok(board, ChipRequest(axis, 0x1D, b"\x00\x00"))  # RSTI: clears status bit 2
     board.chip(0).position = 0x7FFFFFF0
     board.chip(1).position = -(1 << 31)
 
@@ -145,15 +166,15 @@ def _cycle_state(board: SimavrBoard) -> None:
 def _thousand_frames(board: SimavrBoard) -> None:
     """999 good frames and 3 CRC errors before the BOARD_STATUS request (the 1000th frame)."""
     for k in range(999):
-        _reply(board, p.encode_request(p.PingRequest(), k & 0xFF))
+        _reply(board, encode_request(PingRequest(), k & 0xFF))
     for k in range(3):
-        wire = bytearray(p.encode_request(p.PingRequest(), k))
+        wire = bytearray(encode_request(PingRequest(), k))
         wire[-1] ^= 0x01
-        assert p.decode_reply(_reply(board, bytes(wire))) == p.ErrorReply(p.Result.BAD_CRC)
+        assert decode_reply(_reply(board, bytes(wire))) == ErrorReply(Result.BAD_CRC)
 
 
 def _bad_crc_ping() -> bytes:
-    wire = bytearray(p.encode_request(p.PingRequest(), 15))
+    wire = bytearray(encode_request(PingRequest(), 15))
     wire[-2] ^= 0x10
     return bytes(wire)
 
@@ -226,9 +247,9 @@ CASES: dict[str, Case] = {
         lambda b: setattr(b.chip(1), "reject_code", 0x1F), request_vector="ltrj-axis1-request",
     ),
     "bad-crc": Case("bad-crc-reply", _bad_crc_ping()),
-    "unknown-command": Case("unknown-command-reply", p.encode_frame(p.Frame(16, 0, 0x42))),
+    "unknown-command": Case("unknown-command-reply", encode_frame(Frame(16, 0, 0x42))),
     "busy-timeout": Case(
-        "busy-timeout-reply", p.encode_request(p.ChipRequest(0, 0x00), 17),
+        "busy-timeout-reply", encode_request(ChipRequest(0, 0x00), 17),
         lambda b: setattr(b.chip(0), "stuck_busy", 1),
     ),
 }  # fmt: skip
@@ -247,9 +268,9 @@ def test_protocol_vector_through_the_avr_firmware(paths: FirmwarePaths, name: st
     with SimavrBoard(paths) as board:
         case.setup(board)
         frame = _reply(board, case.request)
-        got = p.decode_reply(frame)
+        got = decode_reply(frame)
         documented: Any = None
-        expected: Any = p.ChipReply(b"")
+        expected: Any = ChipReply(b"")
         if case.reply is not None:
             vector = SERIAL[case.reply]
             documented = _message(vector["message"])
@@ -260,12 +281,12 @@ def test_protocol_vector_through_the_avr_firmware(paths: FirmwarePaths, name: st
                 fields["addr"],
                 fields["op"],
             )
-        if isinstance(expected, p.EncodersReply):
+        if isinstance(expected, EncodersReply):
             assert 0 < got.board_time_us <= board.now_s() * 1e6
             expected = dataclasses.replace(expected, board_time_us=got.board_time_us)
         assert got == expected
         if case.reply is not None and expected == documented:
-            assert p.encode_frame(frame) == _hex(case.reply)  # the documented bytes exactly
+            assert encode_frame(frame) == _hex(case.reply)  # the documented bytes exactly
         case.after(board)
         assert board.counters().total_violations == 0
 
@@ -275,16 +296,16 @@ def test_stream_vector_through_the_avr_firmware(board: SimavrBoard, name: str) -
     stream = STREAMS[name]
     board.send(bytes.fromhex(stream["hex"]))
     board.run_for(0.005)
-    frames = p.FrameDecoder().feed(bytes(b for b, _ in board.receive()))
-    replies = [p.decode_reply(f) for f in frames]
-    errors = [r.result for r in replies if isinstance(r, p.ErrorReply)]
+    frames = FrameDecoder().feed(bytes(b for b, _ in board.receive()))
+    replies = [decode_reply(f) for f in frames]
+    errors = [r.result for r in replies if isinstance(r, ErrorReply)]
     assert len(replies) - len(errors) == stream["frames"]
-    assert replies[-1] == p.PingReply(1, 1, 0, 0)
+    assert replies[-1] == PingReply(1, 1, 0, 0)
     # the damage is answered where section 5 says so (header bytes with a valid ADDR)
-    assert errors.count(p.Result.BAD_CRC) <= stream["crc_errors"]
-    assert errors.count(p.Result.BAD_LENGTH) <= stream["oversized"]
-    assert len(errors) == errors.count(p.Result.BAD_CRC) + errors.count(p.Result.BAD_LENGTH)
-    status = _ok(board, p.BoardStatusRequest())
+    assert errors.count(Result.BAD_CRC) <= stream["crc_errors"]
+    assert errors.count(Result.BAD_LENGTH) <= stream["oversized"]
+    assert len(errors) == errors.count(Result.BAD_CRC) + errors.count(Result.BAD_LENGTH)
+    status = _ok(board, BoardStatusRequest())
     assert (status.frames_received, status.crc_errors) == (
         stream["frames"] + 1,
         stream["crc_errors"],
@@ -393,7 +414,7 @@ def test_the_uart_runs_at_the_chosen_setting(paths: FirmwarePaths, jumper: bool,
         assert board.uart_byte_cycles == 10 * (chosen.ubrr + 1) * (8 if chosen.u2x else 16)
         request = _hex("ping-request")
         exchange = board.exchange(request, host_baud=rate)
-        assert p.decode_reply(exchange.frames[0]) == p.PingReply(1, 1, 0, 0)
+        assert decode_reply(exchange.frames[0]) == PingReply(1, 1, 0, 0)
         wire_s = 10 * len(request) / rate + 10 * len(exchange.reply) / chosen.actual_baud
         assert exchange.round_trip_s > wire_s
         other = 115_200 if rate == 1_000_000 else 1_000_000
@@ -403,22 +424,22 @@ def test_the_uart_runs_at_the_chosen_setting(paths: FirmwarePaths, jumper: bool,
 def test_the_board_clock_counts_microseconds(board: SimavrBoard) -> None:
     """Timer1 at clk/8 across several of its 32.768 ms overflows: board time = AVR time, to
     within one pass of the main loop (the core stamps a poll when it starts)."""
-    request = p.encode_request(p.ReadEncodersRequest(), 1)
+    request = encode_request(ReadEncodersRequest(), 1)
     first = board.exchange(request)
     board.run_for(0.1)
     second = board.exchange(request)
-    t1, t2 = (p.decode_reply(e.frames[0]).board_time_us for e in (first, second))
+    t1, t2 = (decode_reply(e.frames[0]).board_time_us for e in (first, second))
     elapsed_us = (second.sent_cycle - first.sent_cycle) / F_CPU_HZ * 1e6
     assert abs((t2 - t1) - elapsed_us) <= 50
 
 
 def test_the_protocol_watchdog_stops_the_wheels_on_the_avr_clock(board: SimavrBoard) -> None:
     """Silence after a CYCLE: at the watchdog period a smooth stop, then motor off."""
-    _ok(board, p.SetWatchdogRequest(50))
+    _ok(board, SetWatchdogRequest(50))
     for axis in (0, 1):
-        _ok(board, p.ChipRequest(axis, 0x1F, bytes.fromhex("18 28 00 00 10 00 00 00 00 00")))
-        _ok(board, p.ChipRequest(axis, 0x01))  # acceleration 0x1000 loaded, velocity 0
-    _ok(board, p.CycleRequest(0x00080000, -0x00080000))
+        _ok(board, ChipRequest(axis, 0x1F, bytes.fromhex("18 28 00 00 10 00 00 00 00 00")))
+        _ok(board, ChipRequest(axis, 0x01))  # acceleration 0x1000 loaded, velocity 0
+    _ok(board, CycleRequest(0x00080000, -0x00080000))
     start = board.now_s()
     board.run_for(0.045)
     assert [board.chip(a).mode for a in (0, 1)] == [1, 1]  # still driving before 50 ms
@@ -427,15 +448,15 @@ def test_the_protocol_watchdog_stops_the_wheels_on_the_avr_clock(board: SimavrBo
     assert [board.chip(a).motor_off for a in (0, 1)] == [0, 0]
     board.run_for(0.2)  # 0x80000 / 0x1000 = 128 samples of 256 us to stand still
     assert [board.chip(a).motor_off for a in (0, 1)] == [1, 1]
-    flags = _ok(board, p.ReadEncodersRequest()).flags
-    assert flags & p.BoardFlag.WATCHDOG_EXPIRED
+    flags = _ok(board, ReadEncodersRequest()).flags
+    assert flags & BoardFlag.WATCHDOG_EXPIRED
 
 
 def test_an_avr_reset_holds_the_chips_in_reset(board: SimavrBoard) -> None:
     """The second line of safety: whatever resets the AVR (its watchdog, brown-out, the reset
     pin), its pins float, the RST pull-down resets both LM629s, the boot resets them again."""
     _cycle_state(board)
-    _ok(board, p.CycleRequest(0x00080000, 0x00080000))
+    _ok(board, CycleRequest(0x00080000, 0x00080000))
     assert board.chip(0).motor_off == 0
     board.reset()
     board.run_for(1e-6)
@@ -443,7 +464,7 @@ def test_an_avr_reset_holds_the_chips_in_reset(board: SimavrBoard) -> None:
     board.boot()
     assert [board.chip(a).motor_off for a in (0, 1)] == [1, 1]
     assert [board.chip(a).hardware_resets for a in (0, 1)] == [2, 2]
-    assert _ok(board, p.BoardStatusRequest()).flags == p.BoardFlag.RESET
+    assert _ok(board, BoardStatusRequest()).flags == BoardFlag.RESET
     assert board.counters().avr_resets == 1
 
 
@@ -456,8 +477,8 @@ def test_the_avr_watchdog_is_armed_and_fed(board: SimavrBoard) -> None:
     board.run_for(0.5)
     for axis in (0, 1):
         board.chip(axis).stuck_busy = 1
-    reply = p.decode_reply(_reply(board, p.encode_request(p.CycleRequest(0, 0), 1)))
-    assert reply == p.ErrorReply(p.Result.BUSY_TIMEOUT, 0x85)  # 5 ms per axis: well inside
+    reply = decode_reply(_reply(board, encode_request(CycleRequest(0, 0), 1)))
+    assert reply == ErrorReply(Result.BUSY_TIMEOUT, 0x85)  # 5 ms per axis: well inside
     assert board.counters().avr_resets == 0
 
 
@@ -467,7 +488,7 @@ def test_the_avr_watchdog_resets_a_stalled_loop(board: SimavrBoard) -> None:
     for axis in (0, 1):
         board.chip(axis).stuck_busy = 1
     for k in range(60):
-        board.send(p.encode_request(p.CycleRequest(0, 0), k))
+        board.send(encode_request(CycleRequest(0, 0), k))
         board.run_for(0.005)
     assert board.counters().avr_resets >= 1
     assert [board.chip(a).hardware_resets >= 2 for a in (0, 1)] == [True, True]
@@ -491,17 +512,17 @@ def test_lpes_turns_a_stalled_axis_off_and_cycle_leaves_it_off(board: SimavrBoar
     and 7 come back in the CYCLE reply, and CYCLE does not restart that axis."""
     _cycle_state(board)
     for axis in (0, 1):
-        _ok(board, p.ChipRequest(axis, 0x1A, encode_lpes(100)))
-        _ok(board, p.ChipRequest(axis, 0x1F, bytes.fromhex("18 28 00 00 10 00 00 00 00 00")))
-        _ok(board, p.ChipRequest(axis, 0x01))
+        _ok(board, ChipRequest(axis, 0x1A, encode_lpes(100)))
+        _ok(board, ChipRequest(axis, 0x1F, bytes.fromhex("18 28 00 00 10 00 00 00 00 00")))
+        _ok(board, ChipRequest(axis, 0x01))
     board.chip(1).stalled = 1
-    _ok(board, p.CycleRequest(0x00100000, 0x00100000))
+    _ok(board, CycleRequest(0x00100000, 0x00100000))
     board.run_for(0.05)
-    reply = _ok(board, p.CycleRequest(0x00100000, 0x00100000))
+    reply = _ok(board, CycleRequest(0x00100000, 0x00100000))
     assert reply.status1 & 0xA0 == 0xA0 and board.chip(1).motor_off == 1
     assert reply.status0 & 0xA0 == 0 and board.chip(0).motor_off == 0
     ltrj_before = board.chip(1).command_count(0x1F)
-    _ok(board, p.CycleRequest(0x00100000, 0x00100000))
+    _ok(board, CycleRequest(0x00100000, 0x00100000))
     assert board.chip(1).command_count(0x1F) == ltrj_before and board.chip(1).motor_off == 1
 
 

@@ -24,9 +24,39 @@ from helpers.firmwares import FIRMWARES, with_firmware
 
 from amr_hil.config import Config, EmulatorConfig
 from amr_hil.settings import emulator_settings
-from amr_hil_drivers import protocol as p
-from amr_hil_drivers.lm629 import Command, Status, encode_lfil, encode_ltrj, velocity_trajectory
+from amr_hil_drivers.can_mapping import can_frames
+from amr_hil_drivers.codes import REPLY_BIT, BoardFlag, BoardOp, Result
+from amr_hil_drivers.framing import SYNC, Frame, FrameDecoder, encode_frame
+from amr_hil_drivers.lm629 import (
+    RDSTAT_OP,
+    Command,
+    Status,
+    encode_lfil,
+    encode_ltrj,
+    velocity_trajectory,
+)
 from amr_hil_drivers.lm629 import Filter as LmFilter
+from amr_hil_drivers.messages import (
+    BoardStatusReply,
+    BoardStatusRequest,
+    ChipReply,
+    ChipRequest,
+    ClearFlagsReply,
+    ClearFlagsRequest,
+    CycleRequest,
+    EncodersReply,
+    ErrorReply,
+    PingReply,
+    PingRequest,
+    ReadEncodersRequest,
+    Reply,
+    Request,
+    SetWatchdogRequest,
+    SimTruthRequest,
+    decode_reply,
+    encode_request,
+    request_frame,
+)
 from amr_hil_drivers.pose import Pose2D
 from amr_hil_firmware_sim.c_firmware import CBoardFirmware
 from amr_hil_firmware_sim.chip import Lm629Chip
@@ -59,8 +89,8 @@ def test_both_firmwares_answer_50k_random_and_mutated_frames_alike(
     report = run_streams(seed, 50_000, Config(emulator=emulator))
     assert report.frames >= 50_000
     # The streams reached every documented RESULT, the watchdog, CAN and the chip comparisons.
-    assert set(report.results) == {int(r) for r in p.Result}, report.results
-    assert report.results[int(p.Result.BAD_CRC)] > 500
+    assert set(report.results) == {int(r) for r in Result}, report.results
+    assert report.results[int(Result.BAD_CRC)] > 500
     assert report.watchdog_trips > 5
     assert report.can_frames > 1000
     assert report.chip_checks > 500
@@ -128,7 +158,7 @@ def _read_encoders(rig: Rig) -> bytes:
     _motors_on(rig)
     rig.chip(0).sample(12345)
     rig.chip(1).sample(-12345)
-    rig.send(p.encode_request(p.ClearFlagsRequest(int(p.BoardFlag.RESET)), 0))
+    rig.send(encode_request(ClearFlagsRequest(int(BoardFlag.RESET)), 0))
     return rig.request("read-encoders-request", 1.0)
 
 
@@ -136,15 +166,15 @@ def _cycle(rig: Rig) -> bytes:
     for axis, raw in ((0, 0x7FFFFFF0), (1, -(1 << 31))):
         rig.chip(axis).command(Command.RSTI, b"\x00\x00")  # status 0x80
         rig.chip(axis).sample(raw)
-    rig.send(p.encode_request(p.ClearFlagsRequest(0xFF), 0))
+    rig.send(encode_request(ClearFlagsRequest(0xFF), 0))
     return rig.request("cycle-request", 10.0)
 
 
 def _board_status(rig: Rig) -> bytes:
     for seq in range(999):
-        rig.send(p.encode_request(p.PingRequest(), seq & 0xFF))
+        rig.send(encode_request(PingRequest(), seq & 0xFF))
     for seq in range(3):
-        bad = bytearray(p.encode_request(p.PingRequest(), seq))
+        bad = bytearray(encode_request(PingRequest(), seq))
         bad[-1] ^= 0x40
         rig.send(bytes(bad))
     return rig.request("board-status-request")
@@ -169,7 +199,7 @@ def _busy_timeout(rig: Rig) -> bytes:
     chip.command(Command.RSTI, b"\x00\x00")
     chip.command(Command.STT)  # status 0x00
     chip.stuck_busy = True  # reads 0x01 from now on
-    return rig.send(p.encode_frame(p.Frame(17, 1, int(Command.RESET))))
+    return rig.send(encode_frame(Frame(17, 1, int(Command.RESET))))
 
 
 def _rdrp(rig: Rig) -> bytes:
@@ -178,7 +208,7 @@ def _rdrp(rig: Rig) -> bytes:
 
 
 def _bad_crc(rig: Rig) -> bytes:
-    wire = bytearray(p.encode_request(p.PingRequest(), 15))
+    wire = bytearray(encode_request(PingRequest(), 15))
     wire[-1] ^= 0x01
     return rig.send(bytes(wire))
 
@@ -198,7 +228,7 @@ REPLIES: dict[str, tuple[Callable[[Rig], bytes], bool]] = {
     "rdstat-reply": (lambda rig: rig.request("rdstat-request"), True),
     "chip-error-reply": (_chip_error, True),
     "bad-crc-reply": (_bad_crc, True),
-    "unknown-command-reply": (lambda rig: rig.send(p.encode_frame(p.Frame(16, 0, 0x42))), True),
+    "unknown-command-reply": (lambda rig: rig.send(encode_frame(Frame(16, 0, 0x42))), True),
     "busy-timeout-reply": (_busy_timeout, True),
 }
 # request vectors answered 0x00 without a reply vector of their own
@@ -232,11 +262,11 @@ def test_every_reply_vector_comes_out_of_the_firmware(name: str, firmware: str) 
 @pytest.mark.parametrize("firmware", FIRMWARES)
 @pytest.mark.parametrize("name", PLAIN_REQUESTS)
 def test_requests_without_a_reply_vector_are_answered_ok(name: str, firmware: str) -> None:
-    frame = p.Frame(**{k: v for k, v in VECTORS[name]["frame"].items() if k != "payload"},
+    frame = Frame(**{k: v for k, v in VECTORS[name]["frame"].items() if k != "payload"},
                     payload=bytes.fromhex(VECTORS[name]["frame"]["payload"]))
-    (reply,) = p.FrameDecoder().feed(Rig(firmware).request(name))
+    (reply,) = FrameDecoder().feed(Rig(firmware).request(name))
     assert (reply.seq, reply.addr, reply.op, reply.payload) == (
-        frame.seq, frame.addr | p.REPLY_BIT, frame.op, b"\x00"
+        frame.seq, frame.addr | REPLY_BIT, frame.op, b"\x00"
     )
 
 
@@ -253,14 +283,14 @@ def _can_exchange(rig: Rig, frames: list[dict[str, str]], t_s: float = 0.0) -> l
 def test_can_vectors_round_trip(firmware: str) -> None:
     rig = Rig(firmware)
     ping = _can_exchange(rig, VECTORS["can-ping-request"]["can"])
-    ping_reply = p.Frame(1, 0x80, 0x01, bytes.fromhex(VECTORS["ping-reply"]["frame"]["payload"]))
+    ping_reply = Frame(1, 0x80, 0x01, bytes.fromhex(VECTORS["ping-reply"]["frame"]["payload"]))
     assert ping == [{"id": f"0x{c.arbitration_id:03X}", "data": c.data.hex(" ")}
-                    for c in p.can_frames(ping_reply)]
+                    for c in can_frames(ping_reply)]
 
     rig = Rig(firmware)  # can-cycle-reply: board time 1 s, +12345 / -12345, status 0x04, sim
     rig.chip(0).sample(12345)
     rig.chip(1).sample(-12345)
-    rig.send(p.encode_request(p.ClearFlagsRequest(int(p.BoardFlag.RESET)), 0))
+    rig.send(encode_request(ClearFlagsRequest(int(BoardFlag.RESET)), 0))
     assert _can_exchange(rig, VECTORS["can-cycle-request"]["can"], 1.0) == \
         VECTORS["can-cycle-reply"]["can"]
 
@@ -270,7 +300,7 @@ def test_can_vectors_round_trip(firmware: str) -> None:
 
     rig = Rig(firmware)
     rig.chip(1).command(Command.STT)  # status 0x04
-    request = p.can_frames(p.request_frame(p.ChipRequest(1, p.RDSTAT_OP), 2))
+    request = can_frames(request_frame(ChipRequest(1, RDSTAT_OP), 2))
     frames = [{"id": f"0x{c.arbitration_id:03X}", "data": c.data.hex(" ")} for c in request]
     assert _can_exchange(rig, frames) == VECTORS["can-rdstat-reply"]["can"]
 
@@ -278,18 +308,18 @@ def test_can_vectors_round_trip(firmware: str) -> None:
 @pytest.mark.parametrize("firmware", FIRMWARES)
 def test_stream_vectors(firmware: str) -> None:
     rig = Rig(firmware)
-    replies = p.FrameDecoder().feed(rig.send(STREAMS["stream-garbage-then-ping"]["hex"]))
+    replies = FrameDecoder().feed(rig.send(STREAMS["stream-garbage-then-ping"]["hex"]))
     # The SYNC with LEN 0xFF is answered 0x02 with the 3 bytes after LEN (a5 00 01) as its
     # header (docs/protocol.md section 5); then the PING, SEQ 1.
     assert [(r.seq, r.addr, r.op, r.payload[:1]) for r in replies] == [
         (0xA5, 0x80, 0x01, b"\x02"), (1, 0x80, 0x01, b"\x00")
     ]
     rig = Rig(firmware)
-    replies = p.FrameDecoder().feed(rig.send(STREAMS["stream-bad-crc-then-ping"]["hex"]))
+    replies = FrameDecoder().feed(rig.send(STREAMS["stream-bad-crc-then-ping"]["hex"]))
     assert [(r.seq, r.payload[:1]) for r in replies] == [(2, b"\x01"), (1, b"\x00")]
-    status = p.decode_reply(p.FrameDecoder().feed(
-        rig.send(p.encode_request(p.BoardStatusRequest(), 9)))[0])
-    assert isinstance(status, p.BoardStatusReply) and status.crc_errors == 1
+    status = decode_reply(FrameDecoder().feed(
+        rig.send(encode_request(BoardStatusRequest(), 9)))[0])
+    assert isinstance(status, BoardStatusReply) and status.crc_errors == 1
 
 
 def test_every_vector_is_covered() -> None:
@@ -315,9 +345,9 @@ def _c_board(**emulator: Any) -> tuple[EmulatedWorld, CBoardFirmware]:
     return world, CBoardFirmware(world, settings)
 
 
-def _ask(fw: Any, request: p.Request, seq: int, t_s: float) -> p.Reply:
-    (frame,) = p.FrameDecoder().feed(fw.receive(p.encode_request(request, seq), t_s))
-    return p.decode_reply(frame)
+def _ask(fw: Any, request: Request, seq: int, t_s: float) -> Reply:
+    (frame,) = FrameDecoder().feed(fw.receive(encode_request(request, seq), t_s))
+    return decode_reply(frame)
 
 
 def test_the_c_firmware_waits_for_busy_and_never_writes_into_it() -> None:
@@ -338,9 +368,9 @@ def test_the_c_firmware_waits_for_busy_and_never_writes_into_it() -> None:
             (Command.STT, b""),
         ):
             t += 1e-4  # faster than the chip's busy time: the firmware must wait
-            assert _ask(fw, p.ChipRequest(axis, int(command), data), 1, t) == p.ChipReply(), command
-    reply = _ask(fw, p.CycleRequest(65536, -65536), 2, t + 1e-4)
-    assert isinstance(reply, p.EncodersReply)
+            assert _ask(fw, ChipRequest(axis, int(command), data), 1, t) == ChipReply(), command
+    reply = _ask(fw, CycleRequest(65536, -65536), 2, t + 1e-4)
+    assert isinstance(reply, EncodersReply)
     assert reply.status0 == reply.status1 == 0  # motors on, moving, no command error
     assert [bus.ignored_writes for bus in fw.buses] == [0, 0]
     assert world.chips[0].desired_velocity == 0  # velocity ramps from 0 with the samples
@@ -352,15 +382,15 @@ def test_a_chip_stuck_busy_is_a_busy_timeout_after_5_ms_and_gets_nothing() -> No
     world, fw = _c_board()
     world.chips[1].stuck_busy = True
     before = vars(world.chips[1]).copy()
-    reply = _ask(fw, p.ChipRequest(1, int(Command.STT)), 3, 1.0)
-    assert reply == p.ErrorReply(int(p.Result.BUSY_TIMEOUT), 0x84 | int(Status.BUSY))
+    reply = _ask(fw, ChipRequest(1, int(Command.STT)), 3, 1.0)
+    assert reply == ErrorReply(int(Result.BUSY_TIMEOUT), 0x84 | int(Status.BUSY))
     assert fw.buses[1].t_us >= 1_000_000 + 5_000  # the firmware polled for its 5 ms
     assert vars(world.chips[1]) == before and fw.buses[1].ignored_writes == 0
-    cycle = _ask(fw, p.CycleRequest(1000, 1000), 4, 1.1)  # axis 0 is still commanded
-    assert cycle == p.ErrorReply(int(p.Result.BUSY_TIMEOUT), 0x85)
+    cycle = _ask(fw, CycleRequest(1000, 1000), 4, 1.1)  # axis 0 is still commanded
+    assert cycle == ErrorReply(int(Result.BUSY_TIMEOUT), 0x85)
     assert not world.chips[0].motor_off
     world.chips[1].stuck_busy = False
-    assert isinstance(_ask(fw, p.ReadEncodersRequest(), 5, 1.2), p.EncodersReply)
+    assert isinstance(_ask(fw, ReadEncodersRequest(), 5, 1.2), EncodersReply)
 
 
 @pytest.mark.parametrize("firmware", FIRMWARES)
@@ -368,26 +398,26 @@ def test_a_command_error_already_flagged_is_not_this_commands(firmware: str) -> 
     """docs/protocol.md section 6: 0x04 only when status bit 1 was clear before the command and
     set after it; with the bit left set by an earlier error, a good command is answered 0x00."""
     rig = Rig(firmware)
-    port12 = p.ChipRequest(0, int(Command.PORT12))  # LM628 only: the LM629 flags an error
-    assert _ask(rig.fw, port12, 1, 0.0) == p.ErrorReply(int(p.Result.CHIP_COMMAND_ERROR), 0x86)
-    assert _ask(rig.fw, port12, 2, 0.0) == p.ChipReply()  # bit 1 was already set: unknowable
-    assert _ask(rig.fw, p.ChipRequest(0, int(Command.RSTI), b"\x00\x00"), 3, 0.0) == p.ChipReply()
-    assert _ask(rig.fw, port12, 4, 0.0) == p.ErrorReply(int(p.Result.CHIP_COMMAND_ERROR), 0x82)
+    port12 = ChipRequest(0, int(Command.PORT12))  # LM628 only: the LM629 flags an error
+    assert _ask(rig.fw, port12, 1, 0.0) == ErrorReply(int(Result.CHIP_COMMAND_ERROR), 0x86)
+    assert _ask(rig.fw, port12, 2, 0.0) == ChipReply()  # bit 1 was already set: unknowable
+    assert _ask(rig.fw, ChipRequest(0, int(Command.RSTI), b"\x00\x00"), 3, 0.0) == ChipReply()
+    assert _ask(rig.fw, port12, 4, 0.0) == ErrorReply(int(Result.CHIP_COMMAND_ERROR), 0x82)
 
 
 @pytest.mark.parametrize("firmware", FIRMWARES)
 def test_a_cycle_refused_for_a_bad_value_does_not_end_the_stop_sequence(firmware: str) -> None:
     rig = Rig(firmware)
     fw = rig.fw
-    _ask(fw, p.SetWatchdogRequest(10), 1, 0.0)
+    _ask(fw, SetWatchdogRequest(10), 1, 0.0)
     _motors_on(rig)
     fw.tick(0.011)
     assert fw.watchdog.value == "stopping"
-    bad = p.Frame(2, 0, int(p.BoardOp.CYCLE), (0x40000000).to_bytes(4, "big") + bytes(4))
-    (reply,) = p.FrameDecoder().feed(fw.receive(p.encode_frame(bad), 0.0115))
-    assert p.decode_reply(reply) == p.ErrorReply(int(p.Result.BAD_VALUE))
+    bad = Frame(2, 0, int(BoardOp.CYCLE), (0x40000000).to_bytes(4, "big") + bytes(4))
+    (reply,) = FrameDecoder().feed(fw.receive(encode_frame(bad), 0.0115))
+    assert decode_reply(reply) == ErrorReply(int(Result.BAD_VALUE))
     assert fw.watchdog.value == "stopping"
-    assert isinstance(_ask(fw, p.CycleRequest(0, 0), 3, 0.012), p.EncodersReply)
+    assert isinstance(_ask(fw, CycleRequest(0, 0), 3, 0.012), EncodersReply)
     assert fw.watchdog.value == "idle"  # an executed CYCLE takes control back
 
 
@@ -397,23 +427,23 @@ def test_damage_found_after_a_frame_timeout_is_counted_not_answered(firmware: st
     given up and its bytes rescanned: the damaged PING is counted as a CRC error (BOARD_STATUS)
     but not answered, and a good PING behind it is (docs/protocol.md sections 4-5)."""
     rig = Rig(firmware)
-    damaged = bytearray(p.encode_request(p.PingRequest(), 5))
+    damaged = bytearray(encode_request(PingRequest(), 5))
     damaged[-1] ^= 0x10
-    stream = bytes([p.SYNC, 40]) + bytes(damaged) + p.encode_request(p.PingRequest(), 6)
+    stream = bytes([SYNC, 40]) + bytes(damaged) + encode_request(PingRequest(), 6)
     assert rig.send(stream, 0.0) == b""
-    late = p.FrameDecoder().feed(rig.fw.tick(0.0201))
+    late = FrameDecoder().feed(rig.fw.tick(0.0201))
     assert [(r.seq, r.payload[:1]) for r in late] == [(6, b"\x00")]
-    status = _ask(rig.fw, p.BoardStatusRequest(), 7, 0.03)
-    assert isinstance(status, p.BoardStatusReply) and status.crc_errors == 1
+    status = _ask(rig.fw, BoardStatusRequest(), 7, 0.03)
+    assert isinstance(status, BoardStatusReply) and status.crc_errors == 1
 
 
 def test_a_real_board_has_no_simulator_flags_and_no_sim_truth() -> None:
     rig = Rig("c", simulator=False)
-    ping = _ask(rig.fw, p.PingRequest(), 1, 0.0)
-    assert isinstance(ping, p.PingReply) and not ping.simulator
-    assert _ask(rig.fw, p.SimTruthRequest(), 2, 0.0) == p.ErrorReply(int(p.Result.UNKNOWN))
-    cleared = _ask(rig.fw, p.ClearFlagsRequest(0xFF), 3, 0.0)
-    assert cleared == p.ClearFlagsReply(0)
+    ping = _ask(rig.fw, PingRequest(), 1, 0.0)
+    assert isinstance(ping, PingReply) and not ping.simulator
+    assert _ask(rig.fw, SimTruthRequest(), 2, 0.0) == ErrorReply(int(Result.UNKNOWN))
+    cleared = _ask(rig.fw, ClearFlagsRequest(0xFF), 3, 0.0)
+    assert cleared == ClearFlagsReply(0)
 
 
 @pytest.mark.realtime

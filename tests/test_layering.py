@@ -120,7 +120,7 @@ def test_there_is_no_import_cycle() -> None:
 def test_the_cycle_check_sees_cycles_and_real_edges() -> None:
     assert _find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert _find_cycle({"a": {"b"}, "b": set()}) is None
-    assert "amr_hil_drivers.protocol" in _project_imports("amr_hil_drivers.board")
+    assert "amr_hil_drivers.messages" in _project_imports("amr_hil_drivers.board")
 
 
 def test_every_package_folder_is_installed() -> None:

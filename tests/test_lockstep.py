@@ -14,11 +14,20 @@ from helpers.firmwares import FIRMWARES, with_firmware
 
 from amr_hil.config import BoardConfig, Config, EmulatorConfig
 from amr_hil.settings import board_settings, emulator_settings, wheel_units
-from amr_hil_drivers import protocol as p
 from amr_hil_drivers.board import Board, CycleReply
+from amr_hil_drivers.can_mapping import can_frames, can_id
 from amr_hil_drivers.clock import LockstepLinkClock
+from amr_hil_drivers.codes import BoardFlag
 from amr_hil_drivers.errors import BoardError, DriverError, PortOpenError
+from amr_hil_drivers.framing import SYNC, FrameDecoder
 from amr_hil_drivers.lm629 import Status
+from amr_hil_drivers.messages import (
+    PingReply,
+    PingRequest,
+    decode_reply,
+    encode_request,
+    request_frame,
+)
 from amr_hil_firmware_sim.lockstep import LockstepBoard, LockstepError
 
 _names = itertools.count()
@@ -131,7 +140,7 @@ def test_watchdog_stops_the_wheels_when_the_host_goes_quiet(lockstep: LockstepBo
         first = board.read_encoders()
         lockstep.clock.sleep_until(quiet_from + 1.0)
         later = board.read_encoders()
-        assert first.board_flags & p.BoardFlag.WATCHDOG_EXPIRED
+        assert first.board_flags & BoardFlag.WATCHDOG_EXPIRED
         assert first.left_status & Status.MOTOR_OFF and first.right_status & Status.MOTOR_OFF
         assert abs(later.left_counts - first.left_counts) <= 2
         assert abs(later.right_counts - first.right_counts) <= 2
@@ -147,28 +156,28 @@ def test_a_reset_mid_run_is_visible_to_the_host(lockstep: LockstepBoard) -> None
         assert before.left_counts > 1000
         board.reset()
         reading = board.read_encoders()
-        assert reading.board_flags & p.BoardFlag.RESET
+        assert reading.board_flags & BoardFlag.RESET
         assert reading.left_status & Status.MOTOR_OFF
         assert abs(reading.left_counts) < 50  # the chips re-homed at the reset
         with pytest.raises(BoardError, match="reset"):
             board.cycle(0.3, 0.3)
         board.configure()
-        assert board.cycle(0.0, 0.0).board_flags == int(p.BoardFlag.SIMULATOR)
+        assert board.cycle(0.0, 0.0).board_flags == int(BoardFlag.SIMULATOR)
 
 
 def test_link_delay_is_the_bytes_time_on_the_wire(firmware: str) -> None:
     config = with_firmware(Config(board=BoardConfig(baudrate=115_200)), firmware)
     with LockstepBoard(emulator_settings(config)).register("delay") as lb:
         port = serial.serial_for_url("amrsim://delay", timeout=0.05)
-        port.write(p.encode_request(p.PingRequest(), 1))  # 7 bytes
+        port.write(encode_request(PingRequest(), 1))  # 7 bytes
         request_s = 7 * 10 / 115_200
         reply_s = 12 * 10 / 115_200  # PING reply: 7 bytes framing + RESULT + 4
         lb.clock.sleep_until(request_s + reply_s * 0.99)
         assert port.in_waiting == 0  # still on the wire
         reply = port.read(64)  # waits for it: the virtual clock moves to its last bit
         assert lb.clock.now_s() == pytest.approx(request_s + reply_s, abs=1e-12)
-        (frame,) = p.FrameDecoder().feed(reply)
-        assert isinstance(p.decode_reply(frame), p.PingReply)
+        (frame,) = FrameDecoder().feed(reply)
+        assert isinstance(decode_reply(frame), PingReply)
         port.close()
 
 
@@ -176,7 +185,7 @@ def test_without_link_delay_replies_are_immediate(firmware: str) -> None:
     config = Config(emulator=EmulatorConfig(model_link_delay=False, firmware=firmware))
     with LockstepBoard(emulator_settings(config)).register("nodelay") as lb:
         port = serial.serial_for_url("amrsim://nodelay", timeout=0.05)
-        port.write(p.encode_request(p.PingRequest(), 1))
+        port.write(encode_request(PingRequest(), 1))
         assert port.in_waiting == 12
         assert lb.clock.now_s() == 0.0
         port.close()
@@ -207,11 +216,11 @@ def test_the_same_board_over_the_amrsim_can_interface(lockstep: LockstepBoard) -
 def test_can_frames_take_their_bit_time(lockstep: LockstepBoard) -> None:
     bus = can.Bus(interface="amrsim", channel=lockstep.name)
     try:
-        (piece,) = p.can_frames(p.request_frame(p.PingRequest(), 1))
+        (piece,) = can_frames(request_frame(PingRequest(), 1))
         bus.send(can.Message(arbitration_id=piece.arbitration_id, data=piece.data,
                              is_extended_id=False))
         msg = bus.recv(timeout=0.1)
-        assert msg is not None and msg.arbitration_id == p.can_id(0x80, 0x01)
+        assert msg is not None and msg.arbitration_id == can_id(0x80, 0x01)
         # Request: 47 + 8 * 1 bits; reply (header + RESULT + 4 bytes): 47 + 8 * 6 bits, at 1 Mbit/s.
         assert lockstep.clock.now_s() == pytest.approx((55 + 95) * 1e-6, abs=1e-12)
         assert bus.recv(timeout=0.1) is None
@@ -243,13 +252,13 @@ def test_a_frame_behind_a_stale_partial_is_answered_when_the_partial_times_out(
     """SYNC + LEN 20 of a frame that never completes, then a PING (7 bytes) inside its length:
     the decoder finds the PING once the partial frame is abandoned (frame timeout 20 ms)."""
     port = serial.serial_for_url(f"amrsim://{lockstep.name}", timeout=0)
-    port.write(bytes([p.SYNC, 20]) + p.encode_request(p.PingRequest(), 33))
+    port.write(bytes([SYNC, 20]) + encode_request(PingRequest(), 33))
     lockstep.clock.sleep_until(0.01)
     assert port.in_waiting == 0
     lockstep.clock.sleep_until(0.05)  # the tick at 0.05 s abandons the partial, answers PING
     port.timeout = 0.01
-    (frame,) = p.FrameDecoder().feed(port.read(64))  # waits the reply's wire time
-    assert frame.seq == 33 and isinstance(p.decode_reply(frame), p.PingReply)
+    (frame,) = FrameDecoder().feed(port.read(64))  # waits the reply's wire time
+    assert frame.seq == 33 and isinstance(decode_reply(frame), PingReply)
     port.close()
 
 
@@ -289,7 +298,7 @@ def test_a_port_or_bus_on_a_closed_board_fails_like_a_closed_one() -> None:
     try:
         assert not lb.registered
         with pytest.raises(serial.SerialException, match="closed"):
-            port.write(p.encode_request(p.PingRequest(), 1))
+            port.write(encode_request(PingRequest(), 1))
         with pytest.raises(serial.SerialException, match="closed"):
             port.read(1)
         with pytest.raises(can.CanOperationError, match="closed"):

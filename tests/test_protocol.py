@@ -1,4 +1,5 @@
-"""Pure codec tests for drivers/protocol.py (docs/protocol.md): CRC, frames, FrameDecoder,
+"""Pure codec tests for drivers/codes.py, framing.py, messages.py, can_mapping.py and stats.py
+(docs/protocol.md): CRC, frames, FrameDecoder,
 board command payloads, CAN mapping; hand-computed bytes plus hypothesis properties."""
 
 from __future__ import annotations
@@ -11,8 +12,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from amr_hil_drivers.can_mapping import (
+    CanReassembler,
+    can_frames,
+    can_id,
+    is_protocol_can_id,
+    split_can_id,
+)
+from amr_hil_drivers.codes import REPLY_BIT, BoardOp, Result
 from amr_hil_drivers.errors import ProtocolError
+from amr_hil_drivers.framing import MAX_PAYLOAD, SYNC, Frame, FrameDecoder, crc16, encode_frame
 from amr_hil_drivers.lm629 import (
+    RDSTAT_OP,
     Command,
     Lm629Error,
     Lm629LengthError,
@@ -20,17 +31,11 @@ from amr_hil_drivers.lm629 import (
     velocity_trajectory,
 )
 from amr_hil_drivers.lm629 import decode_request as lm629_decode_request
-from amr_hil_drivers.protocol import (
-    MAX_PAYLOAD,
-    RDSTAT_OP,
-    REPLY_BIT,
-    SYNC,
+from amr_hil_drivers.messages import (
     AckReply,
-    BoardOp,
     BoardResetRequest,
     BoardStatusReply,
     BoardStatusRequest,
-    CanReassembler,
     ChipReply,
     ChipRequest,
     ClearFlagsReply,
@@ -38,32 +43,23 @@ from amr_hil_drivers.protocol import (
     CycleRequest,
     EncodersReply,
     ErrorReply,
-    Frame,
-    FrameDecoder,
     PingReply,
     PingRequest,
     ReadEncodersRequest,
-    Result,
     SetWatchdogRequest,
     SimTruthReply,
     SimTruthRequest,
-    StatsRecorder,
-    can_frames,
-    can_id,
     chip_data_fits,
     chip_reply_length,
     chip_request_length,
-    crc16,
     decode_reply,
     decode_request,
-    encode_frame,
     encode_reply,
     encode_request,
-    is_protocol_can_id,
     reply_frame,
     request_frame,
-    split_can_id,
 )
+from amr_hil_drivers.stats import LinkStats
 
 
 def crc_bitwise(data: bytes) -> int:
@@ -556,18 +552,28 @@ def test_reassembler_never_raises(messages: list[tuple[int, bytes]]) -> None:
 # --- stats --------------------------------------------------------------------------------------
 
 
-def test_stats_recorder_round_trip_figures() -> None:
-    rec = StatsRecorder()
-    assert rec.snapshot().rtt_mean_s is None
+def test_link_stats_round_trip_figures() -> None:
+    stats = LinkStats()
+    assert stats.rtt_mean_s is None
     rng = random.Random(1)
     values = [rng.uniform(0.001, 0.01) for _ in range(10)]
     for v in values:
-        rec.round_trip(v)
-    snap = rec.snapshot()
-    assert snap.rtt_count == 10
-    assert snap.rtt_min_s == min(values) and snap.rtt_max_s == max(values)
-    assert snap.rtt_last_s == values[-1]
-    assert snap.rtt_mean_s == pytest.approx(sum(values) / 10)
+        stats.round_trip(v)
+    assert stats.rtt_count == 10
+    assert stats.rtt_min_s == min(values) and stats.rtt_max_s == max(values)
+    assert stats.rtt_last_s == values[-1]
+    assert stats.rtt_mean_s == pytest.approx(sum(values) / 10)
+
+
+def test_a_link_stats_copy_does_not_follow_later_counting() -> None:
+    stats = LinkStats(requests=2)
+    stats.round_trip(0.004)
+    copy = stats.copy()
+    stats.requests += 1
+    stats.round_trip(0.002)
+    assert (copy.requests, copy.rtt_count, copy.rtt_mean_s) == (2, 1, 0.004)
+    assert (stats.requests, stats.rtt_count) == (3, 2)
+    assert stats.rtt_mean_s == pytest.approx(0.003)
 
 
 @settings(max_examples=500)

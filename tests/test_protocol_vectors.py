@@ -21,7 +21,11 @@ from helpers.firmwares import FIRMWARES, with_firmware
 
 from amr_hil.config import Config
 from amr_hil.settings import emulator_settings
-from amr_hil_drivers import protocol as p
+from amr_hil_drivers import messages
+from amr_hil_drivers.can_mapping import CanReassembler, can_frames
+from amr_hil_drivers.codes import PROTOCOL_VERSION, REPLY_BIT
+from amr_hil_drivers.framing import OVERHEAD, SYNC, Frame, FrameDecoder, crc16, encode_frame
+from amr_hil_drivers.messages import decode_reply, decode_request, encode_reply, request_frame
 from amr_hil_firmware_sim.firmwares import make_firmware
 from amr_hil_firmware_sim.world import EmulatedWorld
 
@@ -40,12 +44,12 @@ def crc_bitwise(data: bytes) -> int:
     return crc
 
 
-def _frame(spec: dict[str, Any]) -> p.Frame:
-    return p.Frame(spec["seq"], spec["addr"], spec["op"], bytes.fromhex(spec["payload"]))
+def _frame(spec: dict[str, Any]) -> Frame:
+    return Frame(spec["seq"], spec["addr"], spec["op"], bytes.fromhex(spec["payload"]))
 
 
 def _message(spec: dict[str, Any]) -> Any:
-    cls = getattr(p, spec["type"])
+    cls = getattr(messages, spec["type"])
     kwargs = {
         k: bytes.fromhex(v) if isinstance(v, str) else v for k, v in spec["fields"].items()
     }
@@ -54,7 +58,7 @@ def _message(spec: dict[str, Any]) -> Any:
 
 def test_there_are_enough_vectors() -> None:
     assert len(DATA["vectors"]) >= 12
-    assert DATA["protocol_version"] == p.PROTOCOL_VERSION
+    assert DATA["protocol_version"] == PROTOCOL_VERSION
     kinds = {v["message"]["type"] for v in SERIAL}
     for name in ("PingRequest", "CycleRequest", "EncodersReply", "ChipRequest", "ErrorReply"):
         assert name in kinds
@@ -63,41 +67,41 @@ def test_there_are_enough_vectors() -> None:
 def test_crc_parameters_and_check_value() -> None:
     crc = DATA["crc"]
     assert (crc["poly"], crc["init"], crc["xorout"]) == ("0x1021", "0xFFFF", "0x0000")
-    assert int(crc["check"], 16) == p.crc16(crc["check_input"].encode()) == 0x29B1
+    assert int(crc["check"], 16) == crc16(crc["check_input"].encode()) == 0x29B1
 
 
 @pytest.mark.parametrize("vector", SERIAL, ids=[v["name"] for v in SERIAL])
 def test_serial_vector(vector: dict[str, Any]) -> None:
     wire = bytes.fromhex(vector["hex"])
-    assert wire[0] == p.SYNC and wire[1] == len(wire) - p.OVERHEAD
+    assert wire[0] == SYNC and wire[1] == len(wire) - OVERHEAD
     assert int.from_bytes(wire[-2:], "big") == crc_bitwise(wire[1:-2])
-    decoder = p.FrameDecoder()
+    decoder = FrameDecoder()
     (frame,) = decoder.feed(wire)
     assert frame == _frame(vector["frame"])
-    assert p.encode_frame(frame) == wire
+    assert encode_frame(frame) == wire
     message = _message(vector["message"])
     if vector["message"]["kind"] == "request":
-        assert p.decode_request(frame) == message
-        assert p.request_frame(message, frame.seq) == frame
+        assert decode_request(frame) == message
+        assert request_frame(message, frame.seq) == frame
     else:
-        assert p.decode_reply(frame) == message
-        request = p.Frame(frame.seq, frame.addr & ~p.REPLY_BIT, frame.op)
-        assert p.encode_reply(request, message) == wire
+        assert decode_reply(frame) == message
+        request = Frame(frame.seq, frame.addr & ~REPLY_BIT, frame.op)
+        assert encode_reply(request, message) == wire
 
 
 @pytest.mark.parametrize("vector", CAN, ids=[v["name"] for v in CAN])
 def test_can_vector(vector: dict[str, Any]) -> None:
     frame = _frame(vector["frame"])
     expected = [(int(c["id"], 16), bytes.fromhex(c["data"])) for c in vector["can"]]
-    assert [(c.arbitration_id, c.data) for c in p.can_frames(frame)] == expected
-    reassembler = p.CanReassembler()
+    assert [(c.arbitration_id, c.data) for c in can_frames(frame)] == expected
+    reassembler = CanReassembler()
     out = [reassembler.feed(i, d, 0.0) for i, d in expected]
     assert out[-1] == frame and all(o is None for o in out[:-1])
 
 
 @pytest.mark.parametrize("stream", DATA["streams"], ids=[s["name"] for s in DATA["streams"]])
 def test_stream_vector(stream: dict[str, Any]) -> None:
-    decoder = p.FrameDecoder()
+    decoder = FrameDecoder()
     frames = decoder.feed(bytes.fromhex(stream["hex"]))
     stats = decoder.stats
     assert len(frames) == stream["frames"]
@@ -112,7 +116,7 @@ def test_stream_vector(stream: dict[str, Any]) -> None:
     "stream", DATA["timed_streams"], ids=[s["name"] for s in DATA["timed_streams"]]
 )
 def test_timed_stream_vector(stream: dict[str, Any]) -> None:
-    decoder = p.FrameDecoder()
+    decoder = FrameDecoder()
     events = [(c["t_ms"], "feed", bytes.fromhex(c["hex"])) for c in stream["chunks"]]
     events += [(t, "expire", b"") for t in stream["expire_ms"]]
     frames_at = []
@@ -132,7 +136,7 @@ def test_timed_stream_vector(stream: dict[str, Any]) -> None:
 def test_board_stream_vector(stream: dict[str, Any], firmware_name: str) -> None:
     world = EmulatedWorld(emulator_settings(with_firmware(Config(), firmware_name)))
     firmware = make_firmware(world, world.settings)
-    host = p.FrameDecoder()
+    host = FrameDecoder()
     sent: list[tuple[int, bytes]] = []
     for t_ms in range(stream["until_ms"] + 1):
         now_s = t_ms / 1000.0
@@ -142,7 +146,7 @@ def test_board_stream_vector(stream: dict[str, Any], firmware_name: str) -> None
             if c["t_ms"] == t_ms
         )
         out += firmware.tick(now_s)
-        sent += [(t_ms, p.encode_frame(f)) for f in host.feed(out)]
+        sent += [(t_ms, encode_frame(f)) for f in host.feed(out)]
     assert host.pending == 0 and host.stats.garbage_bytes == 0
     assert [wire.hex(" ") for _, wire in sent] == [r["hex"] for r in stream["replies"]]
     for (t_ms, _), reply in zip(sent, stream["replies"], strict=True):

@@ -23,10 +23,11 @@ from hypothesis import strategies as st
 
 from amr_hil.config import BoardConfig, Config
 from amr_hil.settings import emulator_settings
+from amr_hil_drivers.codes import PingFlag, Result
 from amr_hil_drivers.errors import LinkFault, LinkTimeout, PortOpenError, ProtocolError
+from amr_hil_drivers.framing import SYNC, Frame, FrameDecoder, encode_frame
 from amr_hil_drivers.lm629 import Command, Status
-from amr_hil_drivers.protocol import (
-    SYNC,
+from amr_hil_drivers.messages import (
     AckReply,
     BoardStatusReply,
     BoardStatusRequest,
@@ -35,15 +36,10 @@ from amr_hil_drivers.protocol import (
     CycleRequest,
     EncodersReply,
     ErrorReply,
-    Frame,
-    FrameDecoder,
-    PingFlag,
     PingReply,
     PingRequest,
     ReadEncodersRequest,
-    Result,
     SetWatchdogRequest,
-    encode_frame,
     encode_request,
     reply_frame,
 )

@@ -17,16 +17,16 @@ import tty
 
 import can
 
+from amr_hil_drivers.can_mapping import CanReassembler, can_frames
+from amr_hil_drivers.codes import BoardFlag, PingFlag, Result
 from amr_hil_drivers.errors import ProtocolError
-from amr_hil_drivers.lm629 import Command, Status, TrajectoryControl, decode_ltrj
-from amr_hil_drivers.protocol import (
-    RDSTAT_OP,
+from amr_hil_drivers.framing import Frame, FrameDecoder, encode_frame
+from amr_hil_drivers.lm629 import RDSTAT_OP, Command, Status, TrajectoryControl, decode_ltrj
+from amr_hil_drivers.messages import (
     AckReply,
-    BoardFlag,
     BoardResetRequest,
     BoardStatusReply,
     BoardStatusRequest,
-    CanReassembler,
     ChipReply,
     ChipRequest,
     ClearFlagsReply,
@@ -34,22 +34,16 @@ from amr_hil_drivers.protocol import (
     CycleRequest,
     EncodersReply,
     ErrorReply,
-    Frame,
-    FrameDecoder,
-    PingFlag,
     PingReply,
     PingRequest,
     ReadEncodersRequest,
     Reply,
     Request,
-    Result,
     SetWatchdogRequest,
     SimTruthReply,
     SimTruthRequest,
-    can_frames,
     chip_reply_length,
     decode_request,
-    encode_frame,
     reply_frame,
 )
 

@@ -23,8 +23,11 @@ from dataclasses import dataclass, field
 
 from amr_hil.config import Config, EmulatorConfig
 from amr_hil.settings import emulator_settings
-from amr_hil_drivers import protocol as p
+from amr_hil_drivers.can_mapping import can_frames
+from amr_hil_drivers.codes import BoardOp
+from amr_hil_drivers.framing import MAX_PAYLOAD, SYNC, Frame, FrameDecoder, encode_frame
 from amr_hil_drivers.lm629 import RDSTAT_OP, Command
+from amr_hil_drivers.messages import chip_request_length
 from amr_hil_firmware_sim.c_firmware import CBoardFirmware
 from amr_hil_firmware_sim.firmware import BoardFirmware
 from amr_hil_firmware_sim.world import EmulatedWorld
@@ -51,7 +54,7 @@ class DiffReport:
 
 
 def _reply_results(data: bytes, into: Counter[int]) -> None:
-    for frame in p.FrameDecoder().feed(data, 0.0):
+    for frame in FrameDecoder().feed(data, 0.0):
         if frame.payload:
             into[frame.payload[0]] += 1
 
@@ -181,14 +184,14 @@ class StreamGenerator:
             count = (word & 0x0F).bit_count()
             coefficients = b"".join(rng.randrange(0x900).to_bytes(2, "big") for _ in range(count))
             return word.to_bytes(2, "big") + coefficients
-        length = p.chip_request_length(op, b"") or 0
+        length = chip_request_length(op, b"") or 0
         if op in (Command.LPES, Command.LPEI) and rng.random() < 0.9:
             return rng.randrange(0, 0x7FFF).to_bytes(2, "big")
         if op == Command.RSTI and rng.random() < 0.7:
             return b"\x00\x00"
         return bytes(self._u(8) for _ in range(length))
 
-    def request(self) -> p.Frame:
+    def request(self) -> Frame:
         rng = self.rng
         seq = self._u(8)
         roll = rng.random()
@@ -198,29 +201,29 @@ class StreamGenerator:
             if rng.random() < 0.03:
                 words[rng.randrange(2)] = rng.choice((0x40000000, -0x40000000, 0x7FFFFFFF))
             payload = b"".join(w.to_bytes(4, "big", signed=True) for w in words)
-            return p.Frame(seq, 0, p.BoardOp.CYCLE, payload)
+            return Frame(seq, 0, BoardOp.CYCLE, payload)
         if roll < 0.55:
-            op = rng.choice(list(p.BoardOp))
-            if op == p.BoardOp.BOARD_RESET and rng.random() < 0.8:
-                op = p.BoardOp.PING
-            if op == p.BoardOp.SET_WATCHDOG:
+            op = rng.choice(list(BoardOp))
+            if op == BoardOp.BOARD_RESET and rng.random() < 0.8:
+                op = BoardOp.PING
+            if op == BoardOp.SET_WATCHDOG:
                 ms = rng.choice((0, 3, 5, 8, 12, 20, 50, 200))
                 payload = (ms if rng.random() < 0.9 else self._u(16)).to_bytes(2, "big")
-            elif op == p.BoardOp.CLEAR_FLAGS:
+            elif op == BoardOp.CLEAR_FLAGS:
                 payload = bytes((rng.choice((0x01, 0x02, 0x03, 0xFF, self._u(8))),))
-            elif op == p.BoardOp.CYCLE:
+            elif op == BoardOp.CYCLE:
                 payload = bytes(8)
             else:
                 payload = b""
             if rng.random() < 0.03:
                 op = rng.choice((0x00, 0x09, 0x42, 0x80, 0xFF))
-            return p.Frame(seq, 0, int(op), payload)
+            return Frame(seq, 0, int(op), payload)
         axis_addr = rng.choice((1, 2))
         op = rng.choice(_CHIP_OPS) if rng.random() < 0.95 else rng.choice(_BAD_CHIP_OPS)
         payload = self.chip_payload(op) if op in _CHIP_OPS else b""
-        return p.Frame(seq, axis_addr, op, payload)
+        return Frame(seq, axis_addr, op, payload)
 
-    def mutate_frame(self, frame: p.Frame) -> bytes:
+    def mutate_frame(self, frame: Frame) -> bytes:
         """The wire bytes of ``frame``, sometimes damaged."""
         rng = self.rng
         roll = rng.random()
@@ -229,8 +232,8 @@ class StreamGenerator:
         elif roll < 0.05:
             extra = rng.choice((-1, 1, 2))
             payload = frame.payload[:-1] if extra < 0 else frame.payload + bytes(extra)
-            frame = dataclasses.replace(frame, payload=payload[: p.MAX_PAYLOAD])
-        wire = bytearray(p.encode_frame(frame))
+            frame = dataclasses.replace(frame, payload=payload[: MAX_PAYLOAD])
+        wire = bytearray(encode_frame(frame))
         roll = rng.random()
         if roll < 0.06:  # a flipped bit: bad CRC, LEN, SYNC ...
             where = rng.randrange(len(wire))
@@ -238,7 +241,7 @@ class StreamGenerator:
         elif roll < 0.09:  # truncated
             del wire[rng.randrange(1, len(wire)) :]
         elif roll < 0.11:  # a byte replaced by a false SYNC
-            wire[rng.randrange(1, len(wire))] = p.SYNC
+            wire[rng.randrange(1, len(wire))] = SYNC
         elif roll < 0.12:  # oversized LEN
             wire[1] = rng.randrange(65, 256)
         return bytes(wire)
@@ -247,7 +250,7 @@ class StreamGenerator:
         rng = self.rng
         n = rng.choice((1, 1, 2, 3, 5, 9, 30))
         return bytes(
-            rng.choice((p.SYNC, 0x00, 0x02, 0x41, 0xFF, self._u(8))) for _ in range(n)
+            rng.choice((SYNC, 0x00, 0x02, 0x41, 0xFF, self._u(8))) for _ in range(n)
         )
 
 
@@ -322,7 +325,7 @@ def _can_burst(twin: Twin, gen: StreamGenerator, rng: random.Random, now: float)
     if rng.random() < 0.05:
         twin.can(rng.choice((0x050, 0x123, 0x2FF, 0x600, 0x7FF)), b"\x10", now)
         return 1
-    pieces = p.can_frames(frame)
+    pieces = can_frames(frame)
     if rng.random() < 0.1 and len(pieces) > 1:
         del pieces[rng.randrange(len(pieces))]
     for piece in pieces:

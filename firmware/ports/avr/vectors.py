@@ -24,7 +24,21 @@ from typing import Any
 
 import serial
 
-from amr_hil_drivers import protocol as p
+from amr_hil_drivers import messages
+from amr_hil_drivers.codes import BoardFlag, PingFlag, Result
+from amr_hil_drivers.framing import Frame, FrameDecoder, encode_frame
+from amr_hil_drivers.messages import (
+    BoardStatusReply,
+    ChipReply,
+    ClearFlagsReply,
+    EncodersReply,
+    ErrorReply,
+    PingReply,
+    PingRequest,
+    SimTruthReply,
+    decode_reply,
+    encode_request,
+)
 
 VECTORS = Path(__file__).resolve().parents[3] / "docs" / "protocol_vectors.json"
 REPLY_TIMEOUT_S = 0.2
@@ -40,13 +54,13 @@ def documented(vector: dict[str, Any]) -> Any:
     """The typed message of a vector, as a real board sends it."""
     spec = vector["message"]
     fields = {k: bytes.fromhex(v) if isinstance(v, str) else v for k, v in spec["fields"].items()}
-    message = getattr(p, spec["type"])(**fields)
-    if isinstance(message, p.PingReply):
-        return dataclasses.replace(message, flags=message.flags & ~p.PingFlag.SIMULATOR)
-    if isinstance(message, p.EncodersReply | p.BoardStatusReply | p.ClearFlagsReply):
-        return dataclasses.replace(message, flags=message.flags & ~p.BoardFlag.SIMULATOR)
-    if isinstance(message, p.SimTruthReply):
-        return p.ErrorReply(p.Result.UNKNOWN)
+    message = getattr(messages, spec["type"])(**fields)
+    if isinstance(message, PingReply):
+        return dataclasses.replace(message, flags=message.flags & ~PingFlag.SIMULATOR)
+    if isinstance(message, EncodersReply | BoardStatusReply | ClearFlagsReply):
+        return dataclasses.replace(message, flags=message.flags & ~BoardFlag.SIMULATOR)
+    if isinstance(message, SimTruthReply):
+        return ErrorReply(Result.UNKNOWN)
     return message
 
 
@@ -55,12 +69,12 @@ class Port:
 
     def __init__(self, port: serial.SerialBase) -> None:
         self.port = port
-        self.decoder = p.FrameDecoder()
+        self.decoder = FrameDecoder()
 
-    def replies(self, data: bytes, count: int) -> list[p.Frame]:
+    def replies(self, data: bytes, count: int) -> list[Frame]:
         """Send ``data``; the next ``count`` frames (fewer if none comes in time)."""
         self.port.write(data)
-        frames: list[p.Frame] = []
+        frames: list[Frame] = []
         while len(frames) < count:
             chunk = self.port.read(max(1, self.port.in_waiting))
             if not chunk:
@@ -81,7 +95,7 @@ class Check:
 
 def _status_like(got: Any, want: Any) -> bool:
     """BOARD_STATUS: the counters are this board's; flags and the watchdog period as set."""
-    return isinstance(got, p.BoardStatusReply) and (got.flags, got.watchdog_ms) == (
+    return isinstance(got, BoardStatusReply) and (got.flags, got.watchdog_ms) == (
         want.flags,
         want.watchdog_ms,
     )
@@ -94,7 +108,7 @@ def checks(vectors: dict[str, Any], streams: dict[str, Any], chips: bool) -> lis
     def reply(name: str) -> Any:
         return documented(vectors[name])
 
-    bad_crc = bytearray(p.encode_request(p.PingRequest(), 15))
+    bad_crc = bytearray(encode_request(PingRequest(), 15))
     bad_crc[-2] ^= 0x10
     ping = reply("ping-reply")
     out = [
@@ -103,11 +117,11 @@ def checks(vectors: dict[str, Any], streams: dict[str, Any], chips: bool) -> lis
         Check("set-watchdog", hexed("set-watchdog-request"), [reply("set-watchdog-reply")]),
         Check("clear-flags", hexed("clear-flags-request"), [reply("clear-flags-reply")]),
         Check("sim-truth", hexed("sim-truth-request"), [reply("sim-truth-reply")]),
-        Check("unknown-command", p.encode_frame(p.Frame(16, 0, 0x42)),
+        Check("unknown-command", encode_frame(Frame(16, 0, 0x42)),
               [reply("unknown-command-reply")]),
         Check("bad-crc", bytes(bad_crc), [reply("bad-crc-reply")]),
         Check("stream-bad-crc-then-ping", bytes.fromhex(streams["stream-bad-crc-then-ping"]["hex"]),
-              [p.ErrorReply(p.Result.BAD_CRC), ping]),
+              [ErrorReply(Result.BAD_CRC), ping]),
         Check("board-status", hexed("board-status-request"),
               [dataclasses.replace(reply("board-status-reply"), flags=0)], _status_like,
               "flags 0x00 and watchdog 200 ms (the counters are this board's)"),
@@ -117,8 +131,8 @@ def checks(vectors: dict[str, Any], streams: dict[str, Any], chips: bool) -> lis
             Check("board-reset", hexed("board-reset-request"), [reply("board-reset-reply")]),
             Check("rdstat", hexed("rdstat-request"), [reply("rdstat-reply")]),
             Check("ltrj", hexed("ltrj-request"), [reply("ltrj-reply")]),
-            Check("lfil", hexed("lfil-request"), [p.ChipReply(b"")]),
-            Check("stt", hexed("stt-request"), [p.ChipReply(b"")]),
+            Check("lfil", hexed("lfil-request"), [ChipReply(b"")]),
+            Check("stt", hexed("stt-request"), [ChipReply(b"")]),
             Check("board-reset", hexed("board-reset-request"), [reply("board-reset-reply")]),
         ]
     return out
@@ -128,7 +142,7 @@ def run(port: Port, items: list[Check], out: Callable[[str], None] = print) -> i
     failed = 0
     for item in items:
         frames = port.replies(item.request, len(item.expected))
-        got = [p.decode_reply(f) for f in frames]
+        got = [decode_reply(f) for f in frames]
         ok = len(got) == len(item.expected) and all(
             item.compare(g, w) for g, w in zip(got, item.expected, strict=True)
         )
