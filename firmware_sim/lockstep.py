@@ -54,49 +54,43 @@ garbage goes unanswered.
 
 The board's own state is public for tests and benches: ``lockstep.world`` (chips, motors,
 robot: ``EmulatedWorld``) and ``lockstep.firmware`` (``BoardFirmware`` or ``CBoardFirmware``).
+
+Names: ``register`` puts the board in ``BOARDS`` (``amr_hil_firmware_sim.registry``) and installs
+the pyserial hook (``amr_hil_firmware_sim.urlhandler.install_url_handler``); importing this module
+installs nothing.
 """
 
 from __future__ import annotations
 
 import math
-import re
 import threading
 from collections import deque
 from collections.abc import Callable
-from typing import ClassVar
-
-import serial
 
 from amr_hil_drivers.clock import VirtualClock
-from amr_hil_drivers.serial_link import AMRSIM_HANDLER_PACKAGE as URL_HANDLER_PACKAGE
 from amr_hil_firmware_sim.errors import EmulatorError
 from amr_hil_firmware_sim.firmwares import make_firmware
+from amr_hil_firmware_sim.registry import BoardRegistry
 from amr_hil_firmware_sim.settings import EmulatorSettings
+from amr_hil_firmware_sim.urlhandler import install_url_handler
 from amr_hil_firmware_sim.world import EmulatedWorld
 
 SERIAL_BITS_PER_BYTE = 10
 """8N1: start bit, 8 data bits, stop bit."""
 CAN_FRAME_OVERHEAD_BITS = 47
 """Standard (11-bit) data frame without data and stuff bits: SOF..EOF plus interframe space."""
-_NAME = re.compile(r"[A-Za-z0-9._-]+")
-"""A name that is the whole netloc of ``amrsim://NAME`` and a python-can channel."""
 
 
 class LockstepError(EmulatorError, LookupError):
     """A lockstep board name that is not registered or already taken, or a misuse of a board."""
 
 
-def install_url_handler() -> None:
-    """Let ``serial.serial_for_url("amrsim://NAME")`` find ``amr_hil_firmware_sim.urlhandler``.
-
-    pyserial has no entry points for URL handlers: this is the one line
-    ``amr_hil_drivers.serial_link.AMRSIM_HANDLER_LINE``, which a program that opens
-    ``amrsim://`` without this module can run itself."""
-    if URL_HANDLER_PACKAGE not in serial.protocol_handler_packages:
-        serial.protocol_handler_packages.append(URL_HANDLER_PACKAGE)
-
-
-install_url_handler()
+BOARDS: BoardRegistry[LockstepBoard] = BoardRegistry(
+    "lockstep board",
+    LockstepError,
+    lookup_hint="; create one with LockstepBoard(settings).register(name)",
+)
+"""The registered lockstep boards: what ``amrsim://NAME`` and CAN channel ``NAME`` open."""
 
 
 class LockstepBoard:
@@ -107,9 +101,6 @@ class LockstepBoard:
     ``wait_for_can``. All methods are guarded by one lock, so a reader thread on the host
     side is safe, though the board is only deterministic when driven from one thread.
     """
-
-    _registry: ClassVar[dict[str, LockstepBoard]] = {}
-    _registry_lock: ClassVar[threading.Lock] = threading.Lock()
 
     def __init__(
         self,
@@ -145,19 +136,8 @@ class LockstepBoard:
     def register(self, name: str) -> LockstepBoard:
         """Make this board openable as ``amrsim://NAME`` and CAN channel ``NAME``; returns self."""
         install_url_handler()
-        if not isinstance(name, str) or not _NAME.fullmatch(name):
-            raise LockstepError(f"lockstep board name {name!r}: use letters, digits, '.', '-', '_'")
-        with self._registry_lock:
-            other = self._registry.get(name)
-            if other is not None and other is not self:
-                raise LockstepError(f"lockstep board name {name!r} is already registered")
-            if self.name is not None and self.name != name:
-                raise LockstepError(
-                    f"this lockstep board is already registered as {self.name!r}; "
-                    f"unregister it before registering it as {name!r}"
-                )
-            self._registry[name] = self
-            self.name = name
+        BOARDS.add(name, self, current=self.name)
+        self.name = name
         return self
 
     @property
@@ -166,23 +146,13 @@ class LockstepBoard:
         return self.name is not None
 
     def unregister(self) -> None:
-        with self._registry_lock:
-            if self.name is not None and self._registry.get(self.name) is self:
-                del self._registry[self.name]
-            self.name = None
+        BOARDS.remove(self.name, self)
+        self.name = None
 
-    @classmethod
-    def lookup(cls, name: str) -> LockstepBoard:
+    @staticmethod
+    def lookup(name: str) -> LockstepBoard:
         """The board registered as ``name``; ``LockstepError`` naming the known ones if none."""
-        with cls._registry_lock:
-            board = cls._registry.get(name)
-            known = ", ".join(sorted(cls._registry)) or "none"
-        if board is None:
-            raise LockstepError(
-                f"no lockstep board registered as {name!r} (registered: {known}); create one "
-                "with LockstepBoard(settings).register(name)"
-            )
-        return board
+        return BOARDS.lookup(name)
 
     def __enter__(self) -> LockstepBoard:
         return self

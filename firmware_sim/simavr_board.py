@@ -40,7 +40,7 @@ from typing import ClassVar
 
 from amr_hil_drivers.framing import Frame, FrameDecoder
 from amr_hil_firmware_sim.errors import EmulatorError
-from amr_hil_firmware_sim.lockstep import install_url_handler
+from amr_hil_firmware_sim.urlhandler import install_url_handler
 
 ROOT = Path(__file__).resolve().parent.parent
 PORT_DIR = ROOT / "firmware" / "ports" / "avr"

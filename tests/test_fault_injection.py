@@ -25,8 +25,9 @@ from amr_hil_drivers.serial_link import SerialLink
 from amr_hil_drivers.stats import LinkStats
 from amr_hil_firmware_sim.can_faulty import FaultyBus, parse_channel
 from amr_hil_firmware_sim.faults import FaultSpec, FaultSpecError, FaultyLine
-from amr_hil_firmware_sim.lockstep import LockstepBoard, install_url_handler
+from amr_hil_firmware_sim.lockstep import LockstepBoard
 from amr_hil_firmware_sim.pty_server import RealTimeBoard, serving_in_thread
+from amr_hil_firmware_sim.urlhandler import install_url_handler
 from amr_hil_firmware_sim.urlhandler.protocol_faulty import parse_url
 
 install_url_handler()

@@ -244,7 +244,7 @@ def open_board(args: argparse.Namespace, config: Config) -> Iterator[tuple[Any, 
             target = Target(f"CAN {interface}:{channel}", WallClock(), realtime=True)
         elif args.port is not None:
             if args.port.lower().startswith("faulty://"):
-                from amr_hil_firmware_sim.lockstep import install_url_handler
+                from amr_hil_firmware_sim.urlhandler import install_url_handler
 
                 install_url_handler()  # the package that holds protocol_faulty
             board = Board.open_serial(args.port, settings)

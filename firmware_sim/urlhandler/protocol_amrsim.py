@@ -9,13 +9,12 @@ accepted and ignored: the modelled wire time comes from the board's ``board.baud
 
 from __future__ import annotations
 
-import urllib.parse
-
-from serial.serialutil import PortNotOpenError, SerialBase, SerialException, to_bytes
+from serial.serialutil import PortNotOpenError, SerialException, to_bytes
 
 from amr_hil_drivers.clock import VirtualClock
 from amr_hil_firmware_sim.errors import EmulatorError
 from amr_hil_firmware_sim.lockstep import LockstepBoard, LockstepError
+from amr_hil_firmware_sim.urlhandler.base import UrlPort, url_name
 
 
 class UnknownBoardError(SerialException, EmulatorError):
@@ -24,38 +23,31 @@ class UnknownBoardError(SerialException, EmulatorError):
 
 def board_name(url: str) -> str:
     """NAME of ``amrsim://NAME``; ``UnknownBoardError`` for anything else."""
-    parts = urllib.parse.urlsplit(url)
-    name = parts.netloc or parts.path.lstrip("/")
-    if parts.scheme.lower() != "amrsim" or not name or parts.query or parts.fragment:
+    name = url_name(url, "amrsim")
+    if name is None:
         raise UnknownBoardError(f"expected a URL of the form amrsim://NAME, got {url!r}")
     return name
 
 
-class Serial(SerialBase):
-    """A serial port whose other end is a ``LockstepBoard``."""
+class Serial(UrlPort):
+    """A serial port whose other end is a ``LockstepBoard``: a modelled wire, nothing to
+    configure, no modem lines."""
 
     def __init__(self, *args: object, **kwargs: object) -> None:
         self.board: LockstepBoard | None = None
         super().__init__(*args, **kwargs)  # type: ignore[arg-type]
 
-    def open(self) -> None:
-        if self.is_open:
-            raise SerialException("Port is already open.")
-        if self._port is None:
-            raise SerialException("Port must be configured before it can be used.")
+    def _connect(self, url: str) -> None:
         try:
-            self.board = LockstepBoard.lookup(board_name(str(self._port)))
+            board = LockstepBoard.lookup(board_name(url))
         except LockstepError as err:
-            raise UnknownBoardError(f"{self._port}: {err}") from None
-        self.is_open = True
-        self.reset_input_buffer()
+            raise UnknownBoardError(f"{url}: {err}") from None
+        board.discard_serial_input()
+        self.board = board
 
     def close(self) -> None:
         self.is_open = False
         self.board = None
-
-    def _reconfigure_port(self) -> None:
-        """Nothing to configure on a modelled wire."""
 
     def _board(self) -> LockstepBoard:
         if not self.is_open or self.board is None:
@@ -102,40 +94,5 @@ class Serial(SerialBase):
         self._board().write(payload)
         return len(payload)
 
-    def flush(self) -> None:
-        """Writes are handed over at once."""
-
     def reset_input_buffer(self) -> None:
         self._board().discard_serial_input()
-
-    def reset_output_buffer(self) -> None:
-        """Nothing is buffered on the way out."""
-
-    @property
-    def out_waiting(self) -> int:
-        return 0
-
-    def _update_break_state(self) -> None:
-        """No break condition on a modelled wire."""
-
-    def _update_rts_state(self) -> None:
-        """No modem lines."""
-
-    def _update_dtr_state(self) -> None:
-        """No modem lines."""
-
-    @property
-    def cts(self) -> bool:
-        return True
-
-    @property
-    def dsr(self) -> bool:
-        return True
-
-    @property
-    def ri(self) -> bool:
-        return False
-
-    @property
-    def cd(self) -> bool:
-        return True

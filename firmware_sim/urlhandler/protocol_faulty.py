@@ -28,7 +28,7 @@ from collections import deque
 from typing import Any, Protocol
 
 import serial
-from serial.serialutil import PortNotOpenError, SerialBase, SerialException, to_bytes
+from serial.serialutil import PortNotOpenError, SerialBase, to_bytes
 
 from amr_hil_firmware_sim.faults import (
     FaultSpec,
@@ -37,6 +37,7 @@ from amr_hil_firmware_sim.faults import (
     apply_flips,
     split_options,
 )
+from amr_hil_firmware_sim.urlhandler.base import UrlPort
 
 SCHEME = "faulty://"
 POLL_S = 0.001
@@ -91,8 +92,9 @@ class _InnerClock:
         return data
 
 
-class Serial(SerialBase):
-    """A serial port whose bytes cross a ``FaultyLine`` each way to an inner port."""
+class Serial(UrlPort):
+    """A serial port whose bytes cross a ``FaultyLine`` each way to an inner port (which keeps
+    the settings it was opened with); no modem lines through the fault line."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         self.inner: SerialBase | None = None
@@ -105,12 +107,8 @@ class Serial(SerialBase):
         self._ready = bytearray()
         super().__init__(*args, **kwargs)
 
-    def open(self) -> None:
-        if self.is_open:
-            raise SerialException("Port is already open.")
-        if self._port is None:
-            raise SerialException("Port must be configured before it can be used.")
-        spec, inner_url = parse_url(str(self._port))
+    def _connect(self, url: str) -> None:
+        spec, inner_url = parse_url(url)
         inner = serial.serial_for_url(
             inner_url,
             baudrate=self._baudrate,
@@ -126,7 +124,6 @@ class Serial(SerialBase):
         self._to_board.clear()
         self._from_board.clear()
         self._ready.clear()
-        self.is_open = True
 
     def close(self) -> None:
         self.is_open = False
@@ -138,9 +135,6 @@ class Serial(SerialBase):
         if not self.is_open or self.inner is None:
             raise PortNotOpenError()
         return self.inner
-
-    def _reconfigure_port(self) -> None:
-        """The inner port keeps the settings it was opened with."""
 
     # -- the line ---------------------------------------------------------------------------
 
@@ -215,28 +209,3 @@ class Serial(SerialBase):
     @property
     def out_waiting(self) -> int:
         return sum(len(data) for _, data in self._to_board)
-
-    def _update_break_state(self) -> None:
-        """No break condition through the fault line."""
-
-    def _update_rts_state(self) -> None:
-        """No modem lines through the fault line."""
-
-    def _update_dtr_state(self) -> None:
-        """No modem lines through the fault line."""
-
-    @property
-    def cts(self) -> bool:
-        return True
-
-    @property
-    def dsr(self) -> bool:
-        return True
-
-    @property
-    def ri(self) -> bool:
-        return False
-
-    @property
-    def cd(self) -> bool:
-        return True
