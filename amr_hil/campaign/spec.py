@@ -232,16 +232,44 @@ def load_spec(
     """Read and check a sweep spec; every mistake is one SpecError naming file and key.
     ``config_file`` replaces the spec's base config, ``overrides`` (``--set``) come after its
     ``set``; the grid and samples go over both."""
-    from amr_hil.campaign.figures import FIGURES
+    sweep, grid_raw, sample_raw = _tables(file, read_toml(file, "sweep spec"))
+    here = file.parent
+    if config_file is None and "config" in sweep:
+        config_file = here / str(sweep["config"])
+    base = _base_config(file, config_file, sweep.get("set", []), overrides)
+    path_file = here / str(sweep["path"]) if "path" in sweep else default_path
+    duration, mcap, figures = _sweep_options(file, sweep)
+    grid: dict[str, tuple[Any, ...]] = {}
+    for name, raw in grid_raw.items():
+        _check_parameter(file, "grid", name)
+        grid[name] = _grid_values(file, name, raw)
+    method, n, seed, sample = _sampling(file, sample_raw, grid)
+    return SweepSpec(
+        file=file,
+        base=base,
+        path_file=path_file,
+        duration_s=None if duration is None else float(duration),
+        mcap=mcap,
+        figures=figures,
+        grid=grid,
+        method=method,
+        n=n,
+        seed=seed,
+        sample=sample,
+    )
 
-    data = read_toml(file, "sweep spec")
+
+def _tables(
+    file: pathlib.Path, data: Mapping[str, Any]
+) -> tuple[Mapping[str, Any], Mapping[str, Any], dict[str, Any]]:
+    """The spec's [sweep], [grid] and [sample] tables (empty when absent), checked to be
+    tables, with no other table and no unknown [sweep] key."""
     unknown = set(data) - {"sweep", "grid", "sample"}
     if unknown:
         raise SpecError(
             f"sweep spec {file}: unknown table(s) {', '.join(sorted(unknown))} "
             "(known: [sweep], [grid], [sample])"
         )
-    here = file.parent
     sweep = data.get("sweep", {})
     grid_raw = data.get("grid", {})
     sample_raw = dict(data.get("sample", {}))
@@ -254,21 +282,33 @@ def load_spec(
             f"sweep spec {file}: unknown key(s) in [sweep]: {', '.join(sorted(bad))} "
             f"(known: {', '.join(sorted(_SWEEP_KEYS))})"
         )
+    return sweep, grid_raw, sample_raw
 
+
+def _base_config(
+    file: pathlib.Path, config_file: pathlib.Path | None, fixed: Any, overrides: Sequence[str]
+) -> dict[str, dict[str, Any]]:
+    """The base config's tables (none: the built-in config), then [sweep] ``set`` (``fixed``)
+    and the ``--set`` overrides over them."""
     base: dict[str, dict[str, Any]] = {}
-    if config_file is None and "config" in sweep:
-        config_file = here / str(sweep["config"])
     if config_file is not None:
         for name, table in read_toml(config_file, "config").items():
             base[name] = dict(table) if isinstance(table, Mapping) else table
-    fixed = sweep.get("set", [])
     if not isinstance(fixed, list) or not all(isinstance(t, str) for t in fixed):
         raise SpecError(f"{_where(file, '[sweep] set')}: expected a list of 'section.key=value'")
     for text in [*fixed, *overrides]:
         section, key, value = parse_override(text)
         _check_parameter(file, "sweep] set", f"{section}.{key}")
         base.setdefault(section, {})[key] = value
-    path_file = here / str(sweep["path"]) if "path" in sweep else default_path
+    return base
+
+
+def _sweep_options(
+    file: pathlib.Path, sweep: Mapping[str, Any]
+) -> tuple[Any, bool, tuple[str, ...]]:
+    """[sweep] ``duration_s`` (None: uncapped), ``mcap`` and ``figures`` (default: all)."""
+    from amr_hil.campaign.figures import FIGURES
+
     duration = sweep.get("duration_s")
     if duration is not None and (_number(file, "[sweep] duration_s", duration) <= 0):
         raise SpecError(f"{_where(file, '[sweep] duration_s')}: must be > 0, got {duration!r}")
@@ -284,12 +324,15 @@ def load_spec(
                 f"{_where(file, '[sweep] figures')}: unknown figure {name!r} "
                 f"(known: {', '.join(FIGURES)})"
             )
+    return duration, mcap, tuple(figures)
 
-    grid: dict[str, tuple[Any, ...]] = {}
-    for name, raw in grid_raw.items():
-        _check_parameter(file, "grid", name)
-        grid[name] = _grid_values(file, name, raw)
 
+def _sampling(
+    file: pathlib.Path, sample_raw: dict[str, Any], grid: Mapping[str, Any]
+) -> tuple[str | None, int, int, dict[str, Distribution]]:
+    """[sample]'s ``method`` (None without the table), ``n``, ``seed`` and the distribution
+    of each parameter drawn (none of them also in ``grid``); takes the keys out of
+    ``sample_raw``."""
     method = sample_raw.pop("method", "random") if sample_raw else None
     n = sample_raw.pop("n", 1)
     seed = sample_raw.pop("seed", 0)
@@ -310,20 +353,7 @@ def load_spec(
         sample[name] = _distribution(file, name, raw)
     if method is not None and not sample:
         raise SpecError(f"sweep spec {file}: [sample] names no parameter to draw")
-
-    return SweepSpec(
-        file=file,
-        base=base,
-        path_file=path_file,
-        duration_s=None if duration is None else float(duration),
-        mcap=mcap,
-        figures=tuple(figures),
-        grid=grid,
-        method=method,
-        n=n,
-        seed=seed,
-        sample=sample,
-    )
+    return method, n, seed, sample
 
 
 def _uniforms(spec: SweepSpec, count: int) -> np.ndarray:

@@ -443,8 +443,7 @@ def main(args: argparse.Namespace) -> int:
             finally:
                 status.clear()
             log_failure = _close_log(writer)
-            log_info = f"{writer.written} messages, {writer.dropped} dropped"
-            log_counts = {"messages": writer.written, "dropped": writer.dropped}
+            log_counts: dict[str, Any] = {"messages": writer.written, "dropped": writer.dropped}
         # The live session closed after the board (contextlib.closing): its flush may take
         # seconds, and a lockstep link must not sit idle that long before the board's stop.
         if live is not None:
@@ -454,7 +453,25 @@ def main(args: argparse.Namespace) -> int:
         if request.stop is None:
             raise
         return _after_a_second_signal(err, request.stop)
+    return _report(
+        args, config, path, target, log_file, result, log_failure, log_counts, live_lines
+    )
 
+
+def _report(
+    args: argparse.Namespace,
+    config: Config,
+    path: MotionPath,
+    target: Target,
+    log_file: Path,
+    result: LoopResult,
+    log_failure: Exception | None,
+    log_counts: dict[str, Any],
+    live_lines: list[str],
+) -> int:
+    """Print the run's summary (JSON with ``--json``) and the one line saying how it ended;
+    return its exit status. A completed path whose log failed to close is a failure."""
+    log_info = f"{log_counts['messages']} messages, {log_counts['dropped']} dropped"
     stop = result.stop
     if log_failure is not None:
         log_info += f", not finished: {log_failure}"

@@ -160,6 +160,138 @@ def _has_encoders(file: Path) -> bool:
     return False
 
 
+class _Replay:
+    """What both modes share: the ``start`` event's counts and the /controller steps, each fed
+    the pose the mode gives (``_pose``) and followed by the mode's ``_stepped``."""
+
+    source = ""
+
+    def __init__(self, file: Path, config: Config, path: Any, cmp: _Comparator) -> None:
+        from amr_hil.control import MotionController
+
+        self.file = file
+        self.path = path
+        self.cmp = cmp
+        self.controller = MotionController(path, config)
+        self.dt = 1.0 / config.loop.rate_hz
+        self.steps = 0
+        self.done = False
+        self.initial: tuple[int, int] | None = None
+
+    def feed(self, msg: Any) -> bool:
+        """Take one record; False to stop reading (an output differed before this step)."""
+        t_s = msg.run_time_ns * 1e-9
+        if msg.topic == topics.EVENTS and msg.data.get("event") == "start":
+            if "left_counts" in msg.data and "right_counts" in msg.data:
+                self.initial = (int(msg.data["left_counts"]), int(msg.data["right_counts"]))
+        elif msg.topic == topics.CONTROLLER:
+            if self.done:
+                return True
+            pose = self._pose(msg, t_s)
+            if self.cmp.divergence is not None:
+                return False
+            self._stepped(self._step(msg, t_s, pose))
+        else:
+            self._record(msg, t_s)
+        return True
+
+    def _step(self, msg: Any, t_s: float, pose: Pose2D) -> Any:
+        logged_t = msg.data.get("t")
+        if not isinstance(logged_t, float | int) or not math.isfinite(logged_t):
+            raise LogError(f"log {self.file}: /controller at {t_s} s has no valid 't'")
+        out = self.controller.step(float(logged_t), pose, self.dt)
+        self.steps += 1
+        self.cmp.check(t_s, msg.topic, msg.data, out.record.to_message())
+        self.done = out.done
+        return out
+
+    def _record(self, msg: Any, t_s: float) -> None:
+        """A record other than /controller and the ``start`` event."""
+
+    def _pose(self, msg: Any, t_s: float) -> Pose2D:
+        """The pose the controller is fed at the /controller record ``msg``, after comparing
+        what the mode compares at this step."""
+        raise NotImplementedError
+
+    def _stepped(self, out: Any) -> None:
+        """After the controller's step."""
+
+
+class _KinematicReplay(_Replay):
+    """``amr-hil sim`` logs: the ideal robot integrated again; /truth compared."""
+
+    source = "kinematic"
+
+    def __init__(self, file: Path, config: Config, path: Any, cmp: _Comparator) -> None:
+        super().__init__(file, config, path, cmp)
+        self.pose = path.start_pose()
+        self.last_truth: tuple[int, dict[str, Any]] | None = None
+
+    def _record(self, msg: Any, t_s: float) -> None:
+        if msg.topic == topics.TRUTH:
+            self.last_truth = (msg.log_time_ns, msg.data)
+
+    def _pose(self, msg: Any, t_s: float) -> Pose2D:
+        t_ns = msg.log_time_ns
+        if self.last_truth is not None and self.last_truth[0] == t_ns:
+            self.cmp.check(t_s, topics.TRUTH, self.last_truth[1], _pose_message(t_ns, self.pose))
+        return self.pose
+
+    def _stepped(self, out: Any) -> None:
+        self.pose = integrate_arc(self.pose, out.v_mps, out.omega_radps, self.dt)
+
+
+class _EncoderReplay(_Replay):
+    """Board runs: the logged counts through odometry; /odom and /wheels/command compared."""
+
+    source = "encoders"
+
+    def __init__(self, file: Path, config: Config, path: Any, cmp: _Comparator) -> None:
+        from amr_hil import odometry
+
+        super().__init__(file, config, path, cmp)
+        self.odometry = odometry
+        # /wheels/encoder counts are logged forward positive (wheel signs already applied)
+        self.params = odometry.OdometryParams.from_config(config, apply_wheel_signs=False)
+        self.units = (wheel_units(config, "left"), wheel_units(config, "right"))
+        self.wheels = wheel_map(config)
+        self.state: Any = None
+        self.pending_command: tuple[int, dict[str, Any]] | None = None
+        self.previous = WheelSpeeds(0.0, 0.0)
+
+    def _record(self, msg: Any, t_s: float) -> None:
+        if msg.topic == topics.WHEELS_COMMAND:
+            self.pending_command = (msg.log_time_ns, msg.data)
+        elif msg.topic == topics.WHEELS_ENCODER:
+            counts = (int(msg.data["left_counts"]), int(msg.data["right_counts"]))
+            if self.state is None:
+                start = self.initial if self.initial is not None else counts
+                self.state = self.odometry.start(self.path.start_pose(), *start)
+            self.state = self.odometry.update(self.params, self.state, *counts).state
+        elif msg.topic == topics.ODOM and self.state is not None:
+            self.cmp.check(
+                t_s, msg.topic, msg.data, _pose_message(msg.log_time_ns, self.state.pose)
+            )
+
+    def _pose(self, msg: Any, t_s: float) -> Pose2D:
+        if self.state is None:
+            raise LogError(f"log {self.file}: /controller at {t_s} s before any encoder")
+        if self.pending_command is not None and self.pending_command[0] == msg.log_time_ns:
+            logged = self.pending_command[1]
+            words = (*self.units, self.wheels) if "axis0_velocity_word" in logged else None
+            expected = topics.wheels_command(
+                msg.data.get("t"),  # the cycle's time, as on /controller
+                self.previous.left_mps,
+                self.previous.right_mps,
+                words,
+            )
+            self.cmp.check(t_s, topics.WHEELS_COMMAND, logged, expected)
+        return self.state.pose
+
+    def _stepped(self, out: Any) -> None:
+        self.previous = out.wheels
+
+
 def resimulate(
     file: Path | str,
     *,
@@ -168,93 +300,26 @@ def resimulate(
     on_warning: Callable[[str], None] | None = None,
 ) -> ResimResult:
     """Re-run the log's controller inputs and compare; raises LogError when it cannot start."""
-    from amr_hil import odometry
-    from amr_hil.control import MotionController
-
     file = Path(file)
     run = RunLog(file, progress=progress, on_warning=on_warning)
     config, path = _build(run, overrides or {})
-    encoders = _has_encoders(file)
-    controller = MotionController(path, config)
-    dt = 1.0 / config.loop.rate_hz
     cmp = _Comparator()
-    steps = 0
-    pose = path.start_pose()
-    last_truth: tuple[int, dict[str, Any]] | None = None
-    # encoder mode state
-    # /wheels/encoder counts are logged forward positive (wheel signs already applied)
-    params = (
-        odometry.OdometryParams.from_config(config, apply_wheel_signs=False) if encoders else None
-    )
-    units = (wheel_units(config, "left"), wheel_units(config, "right"))
-    wheels = wheel_map(config)
-    initial: tuple[int, int] | None = None
-    state: Any = None
-    pending_command: tuple[int, dict[str, Any]] | None = None
-    previous = WheelSpeeds(0.0, 0.0)
-    done = False
+    mode = _EncoderReplay if _has_encoders(file) else _KinematicReplay
+    replay = mode(file, config, path, cmp)
     try:
         for msg in run.messages():
-            if cmp.divergence is not None:
+            if cmp.divergence is not None or not replay.feed(msg):
                 break
-            t_ns, data, topic = msg.log_time_ns, msg.data, msg.topic
-            t_s = msg.run_time_ns * 1e-9
-            if topic == topics.EVENTS and data.get("event") == "start":
-                if "left_counts" in data and "right_counts" in data:
-                    initial = (int(data["left_counts"]), int(data["right_counts"]))
-            elif topic == topics.TRUTH and not encoders:
-                last_truth = (t_ns, data)
-            elif topic == topics.WHEELS_COMMAND and encoders:
-                pending_command = (t_ns, data)
-            elif topic == topics.WHEELS_ENCODER and encoders and params is not None:
-                counts = (int(data["left_counts"]), int(data["right_counts"]))
-                if state is None:
-                    start = initial if initial is not None else counts
-                    state = odometry.start(path.start_pose(), *start)
-                state = odometry.update(params, state, *counts).state
-            elif topic == topics.ODOM and encoders and state is not None:
-                cmp.check(t_s, topic, data, _pose_message(t_ns, state.pose))
-            elif topic == topics.CONTROLLER and not done:
-                if encoders:
-                    if state is None:
-                        raise LogError(f"log {file}: /controller at {t_s} s before any encoder")
-                    pose = state.pose
-                    if pending_command is not None and pending_command[0] == t_ns:
-                        logged = pending_command[1]
-                        words = (*units, wheels) if "axis0_velocity_word" in logged else None
-                        expected = topics.wheels_command(
-                            data.get("t"),  # the cycle's time, as on /controller
-                            previous.left_mps,
-                            previous.right_mps,
-                            words,
-                        )
-                        cmp.check(t_s, topics.WHEELS_COMMAND, logged, expected)
-                        if cmp.divergence is not None:
-                            break
-                elif last_truth is not None and last_truth[0] == t_ns:
-                    cmp.check(t_s, topics.TRUTH, last_truth[1], _pose_message(t_ns, pose))
-                    if cmp.divergence is not None:
-                        break
-                logged_t = data.get("t")
-                if not isinstance(logged_t, float | int) or not math.isfinite(logged_t):
-                    raise LogError(f"log {file}: /controller at {t_s} s has no valid 't'")
-                out = controller.step(float(logged_t), pose, dt)
-                steps += 1
-                cmp.check(t_s, topic, data, out.record.to_message())
-                previous = out.wheels
-                done = out.done
-                if not encoders:
-                    pose = integrate_arc(pose, out.v_mps, out.omega_radps, dt)
     except (KeyError, TypeError, ValueError) as err:
         raise LogError(f"log {file}: malformed record for --resim ({err!r})") from None
     except USER_ERRORS:
         raise
-    if steps == 0 and cmp.divergence is None:
+    if replay.steps == 0 and cmp.divergence is None:
         raise LogError(f"log {file}: no /controller records to re-simulate")
     return ResimResult(
         file=str(file),
-        source="encoders" if encoders else "kinematic",
-        steps=steps,
+        source=replay.source,
+        steps=replay.steps,
         values_compared=cmp.count,
         divergence=cmp.divergence,
         warning=None if run.report is None else run.report.warning,
