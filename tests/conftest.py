@@ -1,18 +1,26 @@
-"""Shared test set-up: the ``firmware`` fixture, and hypothesis without wall-clock deadlines.
+"""Shared test set-up: hypothesis profiles, the ``firmware`` fixture, the session's run logs.
 
 Emulator tests take ``firmware`` and run once per board firmware (python, c). Speed is measured
 in ``bench/``, never asserted by a test; hypothesis's default 200 ms deadline per example is such
 an assertion and failed whenever the shared machine stalled a test (seen at a load of 15 on 2
-cores), so the profile drops it and keeps every other default.
+cores), so the profiles drop it. "amr-hil" (loaded by default, what ``make test`` runs) keeps
+every other default; "amr-hil-fast" (``make test-fast`` passes ``--hypothesis-profile``) tries
+25 examples per property instead of 100, for the inner loop.
+
+Constants (paths, the CLI command) are in ``helpers.paths``, test doubles in ``helpers``.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
 
 import pytest
 from helpers.firmwares import FIRMWARES
 from hypothesis import settings
 
 settings.register_profile("amr-hil", deadline=None)
+settings.register_profile("amr-hil-fast", deadline=None, max_examples=25)
 settings.load_profile("amr-hil")
 
 
@@ -20,3 +28,24 @@ settings.load_profile("amr-hil")
 def firmware(request: pytest.FixtureRequest) -> str:
     """``emulator.firmware`` of the emulated board under test."""
     return str(request.param)
+
+
+@pytest.fixture(scope="session")
+def sim_file(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Any]:
+    """One ``amr-hil sim`` log of the 3.2 path and its SimResult (``helpers.run_logs.sim_log``),
+    shared by the session: read it, do not change it."""
+    from helpers.run_logs import sim_log
+
+    file = tmp_path_factory.mktemp("sim") / "sim.mcap"
+    return file, sim_log(file)
+
+
+@pytest.fixture(scope="session")
+def board_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One synthetic board-run log of the 3.2 path (``helpers.run_logs.board_log``), shared by
+    the session: read it, do not change it."""
+    from helpers.run_logs import board_log
+
+    file = tmp_path_factory.mktemp("board") / "board.mcap"
+    board_log(file)
+    return file

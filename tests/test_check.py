@@ -7,12 +7,11 @@ import itertools
 import math
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator
-from pathlib import Path
 
 import pytest
+from helpers.paths import AMR_HIL, ROOT
 
 from amr_hil.bringup import WheelRun, judge, truth_motion
 from amr_hil.commands.check import drive_one_wheel
@@ -27,8 +26,6 @@ from amr_hil_firmware_sim.lockstep import LockstepBoard
 
 pytestmark = pytest.mark.realtime
 
-AMR_HIL = [sys.executable, "-m", "amr_hil"]
-REPO = Path(__file__).resolve().parents[1]
 CR = Config().robot.half_track  # 0.22 m
 _names = itertools.count()
 
@@ -151,7 +148,7 @@ def test_a_wrong_gear_ratio_and_a_wrong_half_track_are_found(lockstep_pair: Open
 
 
 def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([*AMR_HIL, "check", *args], cwd=REPO, capture_output=True, text=True,
+    return subprocess.run([*AMR_HIL, "check", *args], cwd=ROOT, capture_output=True, text=True,
                           timeout=timeout)
 
 
@@ -184,7 +181,7 @@ def test_check_over_the_embedded_pty_emulator_in_real_time() -> None:
 
 
 def test_sigint_during_check_stops_the_wheels_and_exits_130() -> None:
-    proc = subprocess.Popen([*AMR_HIL, "check", "--lockstep", "--time", "60"], cwd=REPO,
+    proc = subprocess.Popen([*AMR_HIL, "check", "--lockstep", "--time", "60"], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stdout is not None and proc.stderr is not None

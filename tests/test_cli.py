@@ -8,9 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
-
-REPO = Path(__file__).resolve().parents[1]
-AMR_HIL = [sys.executable, "-m", "amr_hil"]
+from helpers.paths import AMR_HIL, ROOT
 
 
 @pytest.mark.slow
@@ -18,13 +16,13 @@ def test_a_reader_that_left_the_pipe_gets_no_traceback(tmp_path: Path) -> None:
     """``amr-hil replay LOG --json | head -0``: stdout's reader is gone before the output."""
     log = tmp_path / "sim.mcap"
     sim = [*AMR_HIL, "sim", "--path", "config/paths/paper_3_1.toml", "--log", str(log)]
-    subprocess.run(sim, cwd=REPO, check=True, capture_output=True, timeout=120)
+    subprocess.run(sim, cwd=ROOT, check=True, capture_output=True, timeout=120)
     read_end, write_end = os.pipe()
     os.close(read_end)
     try:
         done = subprocess.run(
             [*AMR_HIL, "replay", str(log), "--json"],
-            cwd=REPO,
+            cwd=ROOT,
             stdout=write_end,
             stderr=subprocess.PIPE,
             text=True,
@@ -41,7 +39,7 @@ def _fresh(code: str) -> str:
     env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
     done = subprocess.run(
         [sys.executable, "-c", code],
-        cwd=REPO,
+        cwd=ROOT,
         env=env,
         check=True,
         capture_output=True,
@@ -114,7 +112,7 @@ def test_the_figures_leave_the_matplotlib_backend_alone(tmp_path: Path) -> None:
         "print(matplotlib.get_backend(), matplotlib.rcParams['backend'])\n"
     )
     env = {**os.environ, "MPLBACKEND": "svg"}
-    done = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, check=True,
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, check=True,
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert done.stdout.split() == ["svg", "svg"]
     assert (tmp_path / "a.png").read_bytes()[:4] == b"\x89PNG"

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from helpers.paths import PATH_3_1, PATH_3_2, ROOT
 
 from amr_hil import cli
 from amr_hil.config import (
@@ -27,10 +28,7 @@ from amr_hil.config import (
 from amr_hil.errors import ConfigError
 from amr_hil.settings import check_lm629_words
 
-ROOT = Path(__file__).parent.parent
-PATH_3_2 = ROOT / "config" / "paths" / "paper_3_2.toml"
 DEFAULT = ROOT / "config" / "default.toml"
-PAPER_3_1 = ROOT / "config" / "paths" / "paper_3_1.toml"
 
 
 def test_default_toml_equals_built_in_defaults() -> None:
@@ -116,7 +114,7 @@ def test_bad_set_is_one_line_and_exit_2(
 ) -> None:
     with pytest.raises(ConfigError):
         load_config(None, [override])
-    code = cli.main(["sim", "--path", str(PAPER_3_1), "--set", override])
+    code = cli.main(["sim", "--path", str(PATH_3_1), "--set", override])
     err = capsys.readouterr().err
     assert code == 2
     assert err.count("\n") == 1 and err.startswith("amr-hil sim: error: ")
@@ -128,7 +126,7 @@ def test_bad_config_file_names_file_and_key(
 ) -> None:
     file = tmp_path / "bad.toml"
     file.write_text("[controller]\ndelta = inf\n")
-    code = cli.main(["sim", "--path", str(PAPER_3_1), "--config", str(file)])
+    code = cli.main(["sim", "--path", str(PATH_3_1), "--config", str(file)])
     err = capsys.readouterr().err
     assert code == 2
     assert str(file) in err and "controller.delta" in err and "finite" in err
@@ -138,8 +136,8 @@ def test_bad_config_file_names_file_and_key(
     ("text", "key"),
     [
         ("[[motion]]\nx = 0.0\ny = 0.0\ntheta = 0.0\nv = 0.0\n", "motion"),
-        (PAPER_3_1.read_text().replace("eps = 0.001", "eps = 0"), "motion[1].eps"),
-        (PAPER_3_1.read_text().replace("y = 0.5", "y = nan"), "motion[0].y"),
+        (PATH_3_1.read_text().replace("eps = 0.001", "eps = 0"), "motion[1].eps"),
+        (PATH_3_1.read_text().replace("y = 0.5", "y = nan"), "motion[0].y"),
     ],
 )
 def test_bad_path_file_through_the_cli(
@@ -255,7 +253,7 @@ def test_an_integer_too_large_for_a_float_is_one_line(
         load_config(None, [f"controller.gamma={huge}"])
     file = tmp_path / "huge.toml"
     file.write_text(f"[limits]\nv_max = {huge}\n")
-    code = cli.main(["sim", "--path", str(PAPER_3_1), "--config", str(file)])
+    code = cli.main(["sim", "--path", str(PATH_3_1), "--config", str(file)])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "limits.v_max" in err and str(file) in err
 
@@ -280,7 +278,7 @@ def test_a_bad_config_file_is_one_line_naming_it(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], make: Callable[[Path], Path], words: str
 ) -> None:
     file = make(tmp_path)
-    code = cli.main(["sim", "--path", str(PAPER_3_1), "--config", str(file)])
+    code = cli.main(["sim", "--path", str(PATH_3_1), "--config", str(file)])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "Traceback" not in err
     assert str(file) in err and words in err
@@ -331,7 +329,7 @@ def test_a_bad_plant_or_radius_key_is_one_line_naming_it(
 ) -> None:
     file = tmp_path / "bad.toml"
     file.write_text(text)
-    assert cli.main(["sim", "--path", str(PAPER_3_1), "--config", str(file)]) == 2
+    assert cli.main(["sim", "--path", str(PATH_3_1), "--config", str(file)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and words in err and str(file) in err
 # -- issue 12, item 8: bad input that was a traceback, a hang or a silent acceptance ----------

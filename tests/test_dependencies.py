@@ -11,10 +11,10 @@ from importlib.metadata import distributions, packages_distributions
 from pathlib import Path
 
 import pytest
+from helpers.paths import ROOT
 from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
 
-ROOT = Path(__file__).resolve().parents[1]
 FOLDERS = ("amr_hil", "drivers", "firmware_sim")
 OURS = {"amr_hil", "amr_hil_drivers", "amr_hil_firmware_sim", "amr_hil_data"}
 

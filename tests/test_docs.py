@@ -12,16 +12,15 @@ import argparse
 import dataclasses
 import re
 import shlex
-from pathlib import Path
 
 import pytest
+from helpers.paths import ROOT
 
 from amr_hil.cli import COMMANDS, build_parser
 from amr_hil.config import SECTIONS, Config, load_config
 from amr_hil.log.topics import SCHEMAS, message_encoding, schema_name
 from amr_hil.safety import StopReason
 
-ROOT = Path(__file__).resolve().parents[1]
 DOCS = (
     "README.md",
     "docs/architecture.md",

@@ -5,14 +5,12 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
+from helpers.paths import AMR_HIL, ROOT
 
 pytestmark = pytest.mark.realtime
 
-ROOT = Path(__file__).resolve().parents[1]
-AMR_HIL = [sys.executable, "-m", "amr_hil"]
 
 
 def _example() -> str:

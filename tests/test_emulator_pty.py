@@ -7,14 +7,13 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
 import serial
 from helpers.firmwares import with_firmware
+from helpers.paths import AMR_HIL, ROOT
 
 from amr_hil.config import BoardConfig, Config
 from amr_hil.settings import board_settings, emulator_settings, wheel_units
@@ -50,8 +49,6 @@ from amr_hil_firmware_sim.pty_server import (
 
 pytestmark = pytest.mark.realtime
 
-AMR_HIL = [sys.executable, "-m", "amr_hil"]
-REPO = Path(__file__).resolve().parents[1]
 # The real-time emulator shares two cores with the test: a scheduler stall longer than the
 # default 0.2 s watchdog would stop the wheels in a test that is not about the watchdog.
 STALL_TOLERANT = Config(board=BoardConfig(watchdog_s=1.0))
@@ -78,7 +75,7 @@ def _run(board: Board, left: float, right: float, duration_s: float) -> list[Cyc
 
 def test_cli_prints_the_pty_path_first_and_exits_0_on_sigterm(firmware: str) -> None:
     command = [*AMR_HIL, "emulate", "--pty", "--set", f"emulator.firmware={firmware}"]
-    proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    proc = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     try:
         assert proc.stdout is not None
@@ -100,7 +97,7 @@ def test_cli_prints_the_pty_path_first_and_exits_0_on_sigterm(firmware: str) -> 
 def test_cli_survives_a_burst_of_signals_and_exits_0() -> None:
     # A second SIGTERM arriving inside the first one's handler once deadlocked the emulator
     # (threading.Event.set takes a lock): a host's parent-death signal plus its own SIGTERM.
-    proc = subprocess.Popen([*AMR_HIL, "emulate", "--pty"], cwd=REPO, stdout=subprocess.PIPE,
+    proc = subprocess.Popen([*AMR_HIL, "emulate", "--pty"], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stdout is not None
@@ -115,7 +112,7 @@ def test_cli_survives_a_burst_of_signals_and_exits_0() -> None:
 
 
 def test_cli_exits_0_on_sigint_and_rejects_bad_config_in_one_line() -> None:
-    proc = subprocess.Popen([*AMR_HIL, "emulate", "--slcan"], cwd=REPO, stdout=subprocess.PIPE,
+    proc = subprocess.Popen([*AMR_HIL, "emulate", "--slcan"], cwd=ROOT, stdout=subprocess.PIPE,
                             text=True)
     try:
         assert proc.stdout is not None
@@ -127,7 +124,7 @@ def test_cli_exits_0_on_sigint_and_rejects_bad_config_in_one_line() -> None:
             proc.kill()
             proc.wait()
     bad = subprocess.run([*AMR_HIL, "emulate", "--pty", "--set", "board.watchdog_s=-1"],
-                         cwd=REPO, capture_output=True, text=True, timeout=20)
+                         cwd=ROOT, capture_output=True, text=True, timeout=20)
     assert bad.returncode == 2
     assert bad.stderr.count("\n") == 1 and "board.watchdog_s" in bad.stderr
 

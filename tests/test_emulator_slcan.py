@@ -5,14 +5,13 @@ from __future__ import annotations
 
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
-from pathlib import Path
 
 import can
 import pytest
 from helpers.firmwares import with_firmware
+from helpers.paths import AMR_HIL, ROOT
 
 from amr_hil.config import Config
 from amr_hil.settings import board_settings, emulator_settings, wheel_units
@@ -138,9 +137,9 @@ def test_board_over_slcan_velocity_step_and_reset(slcan_pty: str) -> None:
 
 def test_cli_slcan_serves_python_can_and_exits_0_on_sigterm(firmware: str) -> None:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "amr_hil", "emulate", "--slcan", "--set",
+        [*AMR_HIL, "emulate", "--slcan", "--set",
          f"emulator.firmware={firmware}"],
-        cwd=Path(__file__).resolve().parents[1],
+        cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -14,6 +14,7 @@ import can
 import pytest
 import serial
 from helpers import CanResponder, FakeBoard
+from helpers.paths import PATH_3_2
 
 from amr_hil.config import BoardConfig, Config
 from amr_hil.settings import board_settings, emulator_settings
@@ -278,9 +279,8 @@ def test_a_run_that_loses_its_link_logs_the_final_counters_and_the_message(
     from amr_hil.replay.summary import summarize
     from amr_hil.safety import StopReason
 
-    root = Path(__file__).resolve().parents[1]
     config = Config()
-    path = load_path(root / "config" / "paths" / "paper_3_2.toml")
+    path = load_path(PATH_3_2)
     file = tmp_path / "lost.mcap"
     with LockstepBoard(emulator_settings(config)).register(f"faults{next(_names)}") as lockstep:
         url = f"faulty://?seed=1&url=amrsim://{lockstep.name}"
@@ -326,7 +326,6 @@ def test_the_section_3_2_path_rides_through_one_percent_faults_in_lockstep(
     from amr_hil.log import topics as T
     from amr_hil.path import load_path
 
-    root = Path(__file__).resolve().parents[1]
     name = f"faults{next(_names)}"
     url = f"faulty://?{ONE_PERCENT}&seed=1&url=amrsim://{name}"
     log_file = tmp_path / "one_percent.mcap"
@@ -335,7 +334,7 @@ def test_the_section_3_2_path_rides_through_one_percent_faults_in_lockstep(
     assert status == 0, out
     messages = RunLog(log_file, progress=False).read_all([T.TRUTH, T.LOOP_TIMING, T.LINK])
     truth = [m.data["pose"]["position"] for m in messages if m.topic == T.TRUTH][-1]
-    last = load_path(root / "config" / "paths" / "paper_3_2.toml").motions[-1]
+    last = load_path(PATH_3_2).motions[-1]
     assert math.hypot(truth["x"] - last.x_m, truth["y"] - last.y_m) < 0.02
     missed = [m for m in messages if m.topic == T.LOOP_TIMING and m.data.get("missed")]
     final = [m.data for m in messages if m.topic == T.LINK][-1]

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 from helpers import problems
+from helpers.paths import AMR_HIL, ROOT
 from helpers.processes import tagged_emulators
 
 from amr_hil.config import load_config, watchdog_stop_bound
@@ -28,7 +29,6 @@ from amr_hil.settings import board_settings, wheel_units
 from amr_hil_drivers.board import Board, EncoderReading
 from amr_hil_drivers.lm629 import Status
 
-ROOT = Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, PYTHONPATH=str(ROOT))
 # A loaded CI box can stall the real-time emulator for a while: a more patient watchdog and
 # reply timeout than the defaults keep these tests about the fault they inject.
@@ -65,7 +65,7 @@ def path_file(tmp_path: Path) -> Path:
 @pytest.fixture
 def emulator() -> Iterator[tuple[subprocess.Popen[bytes], str]]:
     process = subprocess.Popen(
-        [sys.executable, "-m", "amr_hil", "emulate", "--pty"],
+        [*AMR_HIL, "emulate", "--pty"],
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
         env=ENV,
@@ -87,7 +87,7 @@ def emulator() -> Iterator[tuple[subprocess.Popen[bytes], str]]:
 def _start_host(*args: str) -> subprocess.Popen[str]:
     tolerant = [part for text in TOLERANT for part in ("--set", text)]
     return subprocess.Popen(
-        [sys.executable, "-m", "amr_hil", "run", *tolerant, *args],
+        [*AMR_HIL, "run", *tolerant, *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -18,10 +18,10 @@ import re
 import subprocess
 import sys
 from collections.abc import Callable, Iterator
-from pathlib import Path
 from typing import Any
 
 import pytest
+from helpers.paths import PROTOCOL_VECTORS
 
 from amr_hil.config import Config
 from amr_hil.settings import board_settings
@@ -58,8 +58,7 @@ from amr_hil_firmware_sim.simavr_board import (
     missing_tools,
 )
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = json.loads((ROOT / "docs" / "protocol_vectors.json").read_text())
+DATA = json.loads(PROTOCOL_VECTORS.read_text())
 SERIAL = {v["name"]: v for v in DATA["vectors"] if v["medium"] == "serial"}
 STREAMS = {s["name"]: s for s in DATA["streams"]}
 SIM = int(BoardFlag.SIMULATOR)

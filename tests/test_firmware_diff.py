@@ -13,7 +13,6 @@ import dataclasses
 import json
 import os
 import subprocess
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -21,6 +20,7 @@ from typing import Any
 import pytest
 from helpers.firmware_diff import DiffReport, run_streams
 from helpers.firmwares import FIRMWARES, with_firmware
+from helpers.paths import AMR_HIL, PROTOCOL_VECTORS
 
 from amr_hil.config import Config, EmulatorConfig
 from amr_hil.settings import emulator_settings
@@ -63,8 +63,7 @@ from amr_hil_firmware_sim.chip import Lm629Chip
 from amr_hil_firmware_sim.firmwares import make_firmware
 from amr_hil_firmware_sim.world import EmulatedWorld
 
-DATA = json.loads((Path(__file__).resolve().parent.parent / "docs" / "protocol_vectors.json")
-                  .read_text())
+DATA = json.loads(PROTOCOL_VECTORS.read_text())
 VECTORS = {v["name"]: v for v in DATA["vectors"]}
 STREAMS = {s["name"]: s for s in DATA["streams"]}
 
@@ -457,7 +456,7 @@ def test_a_real_board_has_no_simulator_flags_and_no_sim_truth() -> None:
 def test_no_compiler_or_library_is_one_line(
     env: dict[str, str], words: str, tmp_path: Path
 ) -> None:
-    command = [sys.executable, "-m", "amr_hil", "run", "--lockstep", "--duration", "0.1",
+    command = [*AMR_HIL, "run", "--lockstep", "--duration", "0.1",
                "--set", "emulator.firmware=c", "--log", str(tmp_path / "run.mcap")]
     done = subprocess.run(command, capture_output=True, text=True, timeout=60,
                           env={**os.environ, **env})

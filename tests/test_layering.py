@@ -14,8 +14,8 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from helpers.paths import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = {"amr_hil": ROOT / "amr_hil", "amr_hil_drivers": ROOT / "drivers",
             "amr_hil_firmware_sim": ROOT / "firmware_sim"}  # fmt: skip
 OLD_NAMES = ("drivers", "firmware_sim")

@@ -8,10 +8,10 @@ import random
 from pathlib import Path
 
 import pytest
+from helpers.run_logs import FakePath, controller_msg
 from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import Writer
-from test_log_writer import FakePath, controller_msg
 
 from amr_hil.config import Config
 from amr_hil.log import LogError, RunLog, RunLogWriter, pose_in_frame, topics

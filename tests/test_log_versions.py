@@ -6,13 +6,13 @@ from __future__ import annotations
 
 import math
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.PosesInFrame_pb2 import PosesInFrame
+from helpers.paths import AMR_HIL, ROOT, TEST_DATA
 from helpers.raw_log import raw_messages
 from mcap.reader import make_reader
 from mcap_protobuf.schema import build_file_descriptor_set
@@ -22,9 +22,7 @@ from amr_hil.replay.data import load_run
 from amr_hil.replay.resim import resimulate
 from amr_hil.replay.summary import summarize
 
-ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow  # lockstep runs in subprocesses, rerun's importer
-DATA = Path(__file__).resolve().parent / "data"
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +31,7 @@ def lockstep_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     version 1 logs were written in (``limits.mode = "scale"``, the only one then)."""
     file = tmp_path_factory.mktemp("v2") / "run.mcap"
     done = subprocess.run(
-        [sys.executable, "-m", "amr_hil", "run", "--lockstep", "--duration", "3", "--log",
+        [*AMR_HIL, "run", "--lockstep", "--duration", "3", "--log",
          str(file), "--set", "limits.mode=scale"], cwd=ROOT, capture_output=True, text=True,
         timeout=300,
     )  # fmt: skip
@@ -43,7 +41,7 @@ def lockstep_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.mark.parametrize(("name", "source"), [("v1_lockstep", "encoders"), ("v1_sim", "kinematic")])
 def test_version_1_logs_replay_and_resimulate(name: str, source: str) -> None:
-    file = DATA / f"{name}.mcap"
+    file = TEST_DATA / f"{name}.mcap"
     run = RunLog(file, progress=False)
     assert run.metadata["versions"]["amr_hil_schema_version"] == "1"
     assert run.time_origin_ns == 0  # no 'clock' record: log times are the run clock
@@ -64,7 +62,7 @@ def test_version_2_log_reads_like_version_1(lockstep_log: Path) -> None:
     cycles' times, the record counts and the events agree, and the poses are the same to well
     under a millimetre (the board run itself changed a little since the version 1 logs were
     written: issue 12 stamps /truth at its sample's board time and adds a set-up request)."""
-    old, new = (load_run(f, progress=False) for f in (DATA / "v1_lockstep.mcap", lockstep_log))
+    old, new = (load_run(f, progress=False) for f in (TEST_DATA / "v1_lockstep.mcap", lockstep_log))
     assert list(old.odom["t"]) == list(new.odom["t"]) and len(old.odom["t"]) > 250
     assert list(old.controller["t"]) == list(new.controller["t"])
     assert len(old.truth["t"]) == len(new.truth["t"])

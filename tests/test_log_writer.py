@@ -19,6 +19,8 @@ import pytest
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from helpers import problems
+from helpers.paths import ROOT
+from helpers.run_logs import FakePath, controller_msg
 from mcap.reader import NonSeekingReader, make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from mcap_protobuf.schema import build_file_descriptor_set
@@ -26,28 +28,6 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from amr_hil.config import Config
 from amr_hil.log import LogError, RunLogWriter, pose_from_message, pose_in_frame, topics
 from amr_hil.log.reader import RunLog
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-class FakePath:
-    """Stands in for amr_hil.path.Path: anything with to_dict() is accepted."""
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "source": "test.toml",
-            "motions": [
-                {"x_m": 0.0, "y_m": 0.0, "theta_rad": 0.0, "v_mps": 0.0, "eps_m": 0.0},
-                {"x_m": 1.0, "y_m": 0.0, "theta_rad": 0.0, "v_mps": 0.0, "eps_m": 0.05},
-            ],
-        }
-
-
-def controller_msg(t: float, k: int) -> dict[str, Any]:
-    return {
-        "t": t, "xe": 0.1 * k, "ye": -0.2, "theta_e": 0.3, "a": 1.0 / 3.0, "alpha": -0.5,
-        "b1": 0.9, "b2": 1.1, "v": 0.25, "omega": math.pi / 7, "target": 1,
-    }  # fmt: skip
 
 
 def make_writer(file: Path, **kw: Any) -> RunLogWriter:

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from helpers.paths import PATHS
 
 from amr_hil.cli import main
 from amr_hil.config import Config, load_config
@@ -24,8 +25,6 @@ from amr_hil.settings import wheel_units
 from amr_hil.sim import simulate
 from amr_hil.tracker import MODE_DONE, MODE_REGULATOR
 
-ROOT = FilePath(__file__).resolve().parents[1]
-PATHS = ROOT / "config" / "paths"
 SUITE = sorted(p.stem for p in PATHS.glob("*.toml"))
 FAST = ["controller.gamma=2.5", "controller.delta=8"]
 

@@ -10,11 +10,11 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import pytest
 from helpers import problems
+from helpers.paths import PATH_3_2
 
 from amr_hil.config import load_config
 from amr_hil.control import MotionController
@@ -30,8 +30,6 @@ from amr_hil_drivers.clock import VirtualClock
 from amr_hil_drivers.errors import BoardError, ExchangeMissed, LinkTimeout
 from amr_hil_drivers.lm629 import Status
 
-ROOT = Path(__file__).resolve().parents[1]
-PATH_3_2 = ROOT / "config" / "paths" / "paper_3_2.toml"
 CONFIG = load_config()
 SETTINGS = board_settings(CONFIG)
 LEFT, RIGHT = CONFIG.wheels.left_sign, CONFIG.wheels.right_sign

@@ -10,11 +10,11 @@ import venv
 from pathlib import Path
 
 import pytest
+from helpers.paths import ROOT
 
 import amr_hil_drivers
 import amr_hil_firmware_sim
 
-ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
 
 

@@ -6,11 +6,10 @@ import math
 from pathlib import Path as FilePath
 
 import pytest
+from helpers.paths import PATHS
 
 from amr_hil.errors import ConfigError
 from amr_hil.path import load_path, path_from_mapping
-
-PATHS = FilePath(__file__).parent.parent / "config" / "paths"
 
 GOOD = """
 [[motion]]

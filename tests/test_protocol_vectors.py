@@ -13,11 +13,11 @@ appears in docs/protocol.md.
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from typing import Any
 
 import pytest
 from helpers.firmwares import FIRMWARES, with_firmware
+from helpers.paths import PROTOCOL_VECTORS, ROOT
 
 from amr_hil.config import Config
 from amr_hil.settings import emulator_settings
@@ -29,8 +29,7 @@ from amr_hil_drivers.messages import decode_reply, decode_request, encode_reply,
 from amr_hil_firmware_sim.firmwares import make_firmware
 from amr_hil_firmware_sim.world import EmulatedWorld
 
-DOCS = Path(__file__).resolve().parent.parent / "docs"
-DATA = json.loads((DOCS / "protocol_vectors.json").read_text())
+DATA = json.loads(PROTOCOL_VECTORS.read_text())
 SERIAL = [v for v in DATA["vectors"] if v["medium"] == "serial"]
 CAN = [v for v in DATA["vectors"] if v["medium"] == "can"]
 
@@ -154,7 +153,7 @@ def test_board_stream_vector(stream: dict[str, Any], firmware_name: str) -> None
 
 
 def test_document_lists_every_vector() -> None:
-    text = (DOCS / "protocol.md").read_text()
+    text = (ROOT / "docs" / "protocol.md").read_text()
     for vector in SERIAL + DATA["streams"]:
         assert vector["hex"] in text, vector["name"]
     for stream in DATA["timed_streams"] + DATA["board_streams"]:

@@ -5,11 +5,11 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
-from test_log_writer import FakePath
-from test_replay import sim_log
+from helpers.run_logs import FakePath, sim_log
 
 from amr_hil.cli import main as cli_main
 from amr_hil.config import Config, load_config
@@ -75,9 +75,10 @@ def test_compare_two_sims(tmp_path: Path, capsys: pytest.CaptureFixture) -> None
     assert "max distance at equal progress" in capsys.readouterr().out
 
 
-def test_compare_needs_two_logs(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    a = tmp_path / "a.mcap"
-    sim_log(a)
+def test_compare_needs_two_logs(
+    sim_file: tuple[Path, Any], capsys: pytest.CaptureFixture
+) -> None:
+    a = sim_file[0]  # read only
     assert cli_main(["compare", str(a)]) == 2
     assert capsys.readouterr().err == (
         "amr-hil compare: error: needs at least two logs to compare, got 1\n"
@@ -88,9 +89,10 @@ def test_compare_needs_two_logs(tmp_path: Path, capsys: pytest.CaptureFixture) -
     assert "--config/--set change nothing here" in capsys.readouterr().err
 
 
-def test_lengths_are_kept_when_one_run_has_no_track(tmp_path: Path) -> None:
-    a = tmp_path / "a.mcap"
-    sim_log(a)
+def test_lengths_are_kept_when_one_run_has_no_track(
+    sim_file: tuple[Path, Any], tmp_path: Path
+) -> None:
+    a = sim_file[0]  # read only
     empty = tmp_path / "empty.mcap"
     with RunLogWriter(empty, config=Config(), path=FakePath(), versions={}, threaded=False):
         pass

@@ -11,9 +11,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from helpers.paths import ROOT
+from helpers.raw_log import raw_messages
 from mcap.reader import make_reader
 from mcap.writer import Writer
-from test_replay import ROOT, board_log, raw_messages, sim_log
 
 from amr_hil.cli import main as cli_main
 from amr_hil.replay.data import load_run
@@ -54,11 +55,11 @@ def rewrite(src: Path, dst: Path, edit: Edit) -> None:
 
 
 @pytest.fixture(scope="module")
-def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    d = tmp_path_factory.mktemp("resim")
-    sim_log(d / "sim.mcap")
-    board_log(d / "board.mcap")
-    return {"sim": d / "sim.mcap", "board": d / "board.mcap", "dir": d}
+def logs(
+    tmp_path_factory: pytest.TempPathFactory, sim_file: tuple[Path, Any], board_file: Path
+) -> dict[str, Path]:
+    """The session's two logs (read only) and a folder for altered copies."""
+    return {"sim": sim_file[0], "board": board_file, "dir": tmp_path_factory.mktemp("resim")}
 
 
 @pytest.mark.slow

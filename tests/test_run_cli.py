@@ -17,7 +17,7 @@ from typing import Any
 
 import pytest
 from helpers import problems
-from helpers.paths import ROOT, SHORT_PATH
+from helpers.paths import AMR_HIL, PATH_3_2, ROOT, SHORT_PATH
 from helpers.processes import tagged_emulators
 
 from amr_hil.cli import main
@@ -28,7 +28,6 @@ from amr_hil.path import load_path
 
 pytestmark = pytest.mark.realtime
 
-PATH_3_2 = ROOT / "config" / "paths" / "paper_3_2.toml"
 
 
 
@@ -37,7 +36,7 @@ def _host(
 ) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     return subprocess.run(
-        [sys.executable, "-m", "amr_hil", "run", *args],
+        [*AMR_HIL, "run", *args],
         capture_output=True,
         text=True,
         cwd=cwd or ROOT,
@@ -250,7 +249,7 @@ def test_a_log_that_fills_the_disk_mid_run_stops_the_run_with_one_line(tmp_path:
     # The file size limit stands in for a full disk: the log's writes fail a few s into the run.
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     result = subprocess.run(
-        [sys.executable, "-m", "amr_hil", "run", "--lockstep", "--log", str(tmp_path / "f.mcap")],
+        [*AMR_HIL, "run", "--lockstep", "--log", str(tmp_path / "f.mcap")],
         capture_output=True, text=True, cwd=ROOT, env=env, timeout=120,
         preexec_fn=_limit_file_size,
     )  # fmt: skip

@@ -10,6 +10,7 @@ from typing import Any
 
 import pytest
 from helpers import problems
+from helpers.paths import PATH_3_1, PATH_3_2
 from helpers.raw_log import metadata as raw_metadata
 from helpers.raw_log import raw_messages
 
@@ -22,12 +23,8 @@ from amr_hil.log import topics
 from amr_hil.path import load_path
 from amr_hil.sim import simulate
 
-ROOT = FilePath(__file__).parent.parent
-PAPER_3_1 = ROOT / "config" / "paths" / "paper_3_1.toml"
-PAPER_3_2 = ROOT / "config" / "paths" / "paper_3_2.toml"
 
-
-@pytest.mark.parametrize("file", [PAPER_3_1, PAPER_3_2], ids=["3.1", "3.2"])
+@pytest.mark.parametrize("file", [PATH_3_1, PATH_3_2], ids=["3.1", "3.2"])
 def test_paper_paths_complete_under_default_limits(file: FilePath) -> None:
     path = load_path(file)
     config = Config()
@@ -41,14 +38,14 @@ def test_paper_paths_complete_under_default_limits(file: FilePath) -> None:
 
 def test_paper_3_2_cruises_at_the_papers_speed() -> None:
     # V = 0.5 m/s on motions 2..5: the robot reaches it (and no more: v_max is 0.6).
-    result = simulate(load_path(PAPER_3_2), Config(), duration_s=120.0)
+    result = simulate(load_path(PATH_3_2), Config(), duration_s=120.0)
     assert result.peak_v_mps == pytest.approx(0.5, abs=1e-6)
 
 
 def test_control_step_is_deterministic_and_resimulates_from_poses() -> None:
     # Feed the poses the controller saw back into a fresh MotionController (what log
     # re-simulation does): the records are identical.
-    path = load_path(PAPER_3_2)
+    path = load_path(PATH_3_2)
     config = Config()
     dt = 1.0 / config.loop.rate_hz
     first = MotionController(path, config)
@@ -66,7 +63,7 @@ def test_control_step_is_deterministic_and_resimulates_from_poses() -> None:
 @pytest.mark.parametrize("t", [math.nan, math.inf])
 def test_control_step_refuses_a_time_that_is_not_finite(t: float) -> None:
     # In a profile segment tau = t - t0 enters eq. (26): a NaN time made NaN wheel commands.
-    path = load_path(PAPER_3_2)
+    path = load_path(PATH_3_2)
     controller = MotionController(path, Config())
     controller.step(0.0, path.start_pose(), 0.01)
     with pytest.raises(AmrHilError, match="time"):
@@ -74,19 +71,19 @@ def test_control_step_refuses_a_time_that_is_not_finite(t: float) -> None:
 
 
 def test_not_completed_within_duration() -> None:
-    result = simulate(load_path(PAPER_3_2), Config(), duration_s=2.0)
+    result = simulate(load_path(PATH_3_2), Config(), duration_s=2.0)
     assert not result.completed
     assert result.t_end_s == pytest.approx(2.0)
     assert result.steps == 201  # t = 0, 0.01, ..., 2.00
 
 
 def test_cli_prints_summary_and_exit_status(capsys: pytest.CaptureFixture[str]) -> None:
-    assert cli.main(["sim", "--path", str(PAPER_3_2)]) == 0
+    assert cli.main(["sim", "--path", str(PATH_3_2)]) == 0
     out = capsys.readouterr().out
     for index in range(1, 7):
         assert f"motion {index} reached at t =" in out
     assert "final pose" in out and "peak |v|" in out and "path completed" in out
-    assert cli.main(["sim", "--path", str(PAPER_3_2), "--duration", "3"]) == 1
+    assert cli.main(["sim", "--path", str(PATH_3_2), "--duration", "3"]) == 1
     captured = capsys.readouterr()
     assert "NOT completed" in captured.out and "not completed" in captured.err
 
@@ -94,7 +91,7 @@ def test_cli_prints_summary_and_exit_status(capsys: pytest.CaptureFixture[str]) 
 @pytest.mark.parametrize("duration", ["0", "-1", "nan", "soon"])
 def test_cli_rejects_bad_duration(capsys: pytest.CaptureFixture[str], duration: str) -> None:
     with pytest.raises(SystemExit) as info:
-        cli.main(["sim", "--path", str(PAPER_3_2), "--duration", duration])
+        cli.main(["sim", "--path", str(PATH_3_2), "--duration", duration])
     assert info.value.code == 2
     assert "--duration" in capsys.readouterr().err
 
@@ -107,7 +104,7 @@ def test_cli_log_reads_back_with_mcap(
     tmp_path: FilePath, capsys: pytest.CaptureFixture[str]
 ) -> None:
     log = tmp_path / "run.mcap"
-    args = ["sim", "--path", str(PAPER_3_2), "--log", str(log), "--set", "loop.rate_hz=50"]
+    args = ["sim", "--path", str(PATH_3_2), "--log", str(log), "--set", "loop.rate_hz=50"]
     assert cli.main(args) == 0
     assert str(log) in capsys.readouterr().out
     messages, metadata = _read(log)
@@ -138,7 +135,7 @@ def test_cli_log_reads_back_with_mcap(
     config = json.loads(metadata["config"]["json"])
     assert config["loop"]["rate_hz"] == 50.0 and config["controller"]["gamma"] == 1.35
     path = json.loads(metadata["path"]["json"])
-    assert len(path["motion"]) == 7 and path["source"] == str(PAPER_3_2)
+    assert len(path["motion"]) == 7 and path["source"] == str(PATH_3_2)
     ((t_path, drawn),) = messages[topics.PATH]
     start_ns = int(metadata["clock"]["start_unix_ns"])
     assert t_path == 0
@@ -158,7 +155,7 @@ def test_no_control_step_leaves_the_wheel_acceleration_limit(gamma: float) -> No
     # wheels are exactly zero a few steps after 'done'.
     base = Config()
     config = dataclasses.replace(base, controller=dataclasses.replace(base.controller, gamma=gamma))
-    path = load_path(PAPER_3_2)
+    path = load_path(PATH_3_2)
     dt = 1.0 / config.loop.rate_hz
     step = config.limits.wheel_accel_max * dt
     ctrl = MotionController(path, config)

@@ -10,19 +10,16 @@ import pty
 import re
 import struct
 import subprocess
-import sys
 import termios
 from pathlib import Path
 
 import pytest
+from helpers.paths import AMR_HIL, PATH_3_1, PATH_3_2, ROOT
 
 from amr_hil.commands.run import StatusLine, status_fields, status_text
 from amr_hil.kinematics import Pose2D
 from amr_hil.loop import Progress
 
-ROOT = Path(__file__).resolve().parents[1]
-PATH_3_1 = ROOT / "config" / "paths" / "paper_3_1.toml"
-PATH_3_2 = ROOT / "config" / "paths" / "paper_3_2.toml"
 WIDE = Progress(123.456, 6, 7, Pose2D(-12.345, 10.5, -3.14159), -0.5, -1.25, False)
 ERASE = "\x1b[K"
 WARNING = re.compile(r"amr-hil run: warning: [^\n]*\n")
@@ -84,7 +81,7 @@ def _run_on_pty(columns: int, *extra: str, tmp_path: Path) -> tuple[int, str, st
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, columns, 0, 0))
     env = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "LINES")}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "amr_hil", "run", "--lockstep", "--path", str(PATH_3_2),
+        [*AMR_HIL, "run", "--lockstep", "--path", str(PATH_3_2),
          "--log", str(tmp_path / f"run{columns}.mcap"), *extra],
         cwd=ROOT, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=slave,
     )  # fmt: skip
@@ -128,7 +125,7 @@ def test_status_line_stays_on_one_line_of_the_terminal(columns: int, tmp_path: P
 @pytest.mark.realtime
 def test_no_status_line_off_a_terminal_and_json_on_stdout(tmp_path: Path) -> None:
     done = subprocess.run(
-        [sys.executable, "-m", "amr_hil", "run", "--lockstep", "--path", str(PATH_3_1), "--log",
+        [*AMR_HIL, "run", "--lockstep", "--path", str(PATH_3_1), "--log",
          str(tmp_path / "run.mcap"), "--json"],
         cwd=ROOT, capture_output=True, text=True, timeout=120,
     )  # fmt: skip

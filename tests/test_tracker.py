@@ -5,9 +5,9 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-from pathlib import Path as FilePath
 
 import pytest
+from helpers.paths import PATH_3_2
 
 from amr_hil.config import ControllerConfig, load_config
 from amr_hil.controller import posture_error, regulate
@@ -18,7 +18,6 @@ from amr_hil.sim import simulate
 from amr_hil.tracker import MODE_DONE, MODE_FINAL, MODE_PROFILE, MODE_REGULATOR, Tracker
 
 GAINS = ControllerConfig()
-PAPER_3_2 = FilePath(__file__).parent.parent / "config" / "paths" / "paper_3_2.toml"
 HUGE_LIMITS = [  # the law without limits: scale mode (lookahead also shapes the approach)
     "limits.mode=scale",
     "limits.v_max=1e9",
@@ -150,7 +149,7 @@ def test_skips_several_motions_in_one_step_when_all_are_within_eps() -> None:
 
 def _sim_3_2(overrides: list[str]):
     return simulate(
-        load_path(PAPER_3_2), load_config(None, overrides), duration_s=120.0, keep_records=True
+        load_path(PATH_3_2), load_config(None, overrides), duration_s=120.0, keep_records=True
     )
 
 
@@ -159,7 +158,7 @@ def test_paper_3_2_completes_in_order_and_stops_within_eps(overrides: list[str])
     result = _sim_3_2(overrides)
     assert result.completed
     assert [r.index for r in result.reached] == [1, 2, 3, 4, 5, 6]
-    eps = [m.eps_m for m in load_path(PAPER_3_2).motions]
+    eps = [m.eps_m for m in load_path(PATH_3_2).motions]
     for r in result.reached:
         assert r.a_m <= eps[r.index]
     times = [r.t_s for r in result.reached]

@@ -5,13 +5,11 @@ from __future__ import annotations
 
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
+from helpers.paths import AMR_HIL, ROOT
 
 from amr_hil_drivers.serial_link import AMRSIM_HANDLER_LINE
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _python(code: str) -> str:
@@ -37,7 +35,7 @@ def test_the_registration_line_is_all_a_fresh_python_needs() -> None:
 @pytest.mark.realtime
 def test_amr_hil_says_the_line_when_the_handler_is_not_registered() -> None:
     done = subprocess.run(
-        [sys.executable, "-m", "amr_hil", "run", "--port", "amrsim://x", "--duration", "1"],
+        [*AMR_HIL, "run", "--port", "amrsim://x", "--duration", "1"],
         cwd=ROOT, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert done.returncode == 2
