@@ -1,7 +1,7 @@
-"""Board API over a real pty and over virtual CAN, against FakeBoard (tests/helpers).
+"""Board API over a real pty and over virtual CAN, against FakeFirmware (tests/helpers).
 
-``board_env`` yields (Board, FakeBoard) for each medium; FakeBoard records every request so the
-tests check the exact commands sent. Tests that only need a board (no fault knobs) use
+``board_env`` yields (Board, FakeFirmware) for each medium; FakeFirmware records every request so
+the tests check the exact commands sent. Tests that only need a board (no fault knobs) use
 ``board_only``, which a fixture can later point at the emulator instead.
 """
 
@@ -15,7 +15,7 @@ import time
 from collections.abc import Iterator
 
 import pytest
-from helpers import CanResponder, FakeBoard, PtyResponder
+from helpers import CanResponder, FakeFirmware, PtyResponder
 from helpers.firmwares import with_firmware
 
 from amr_hil.config import (
@@ -79,7 +79,7 @@ SWAPPED = dataclasses.replace(
 _channels = itertools.count()
 
 
-def _open(medium: str, config: Config, fake: FakeBoard) -> tuple[Board, object]:
+def _open(medium: str, config: Config, fake: FakeFirmware) -> tuple[Board, object]:
     if medium == "serial":
         responder = PtyResponder(fake)
         return Board.open_serial(responder.path, board_settings(config)), responder
@@ -94,25 +94,25 @@ def medium(request: pytest.FixtureRequest) -> str:
 
 
 @pytest.fixture
-def board_env(medium: str) -> Iterator[tuple[Board, FakeBoard]]:
-    fake = FakeBoard()
+def board_env(medium: str) -> Iterator[tuple[Board, FakeFirmware]]:
+    fake = FakeFirmware()
     board, responder = _open(medium, FAST, fake)
     yield board, fake
     board.close()
     responder.close()  # type: ignore[attr-defined]
 
 
-def _chip_log(fake: FakeBoard) -> list[tuple[int, int, str]]:
+def _chip_log(fake: FakeFirmware) -> list[tuple[int, int, str]]:
     return [(r.axis, r.op, r.data.hex()) for r in fake.requests if isinstance(r, ChipRequest)]
 
 
-def test_ping_reports_versions_and_simulator(board_env: tuple[Board, FakeBoard]) -> None:
+def test_ping_reports_versions_and_simulator(board_env: tuple[Board, FakeFirmware]) -> None:
     board, _ = board_env
     info = board.ping()
     assert info == BoardInfo(1, 0, 3, True, board.link.name)
 
 
-def test_configure_sends_the_documented_sequence(board_env: tuple[Board, FakeBoard]) -> None:
+def test_configure_sends_the_documented_sequence(board_env: tuple[Board, FakeFirmware]) -> None:
     board, fake = board_env
     board.configure()
     # LFIL: control word = derivative interval 0 << 8 | kp, ki, kd, il loaded (0x000F), then
@@ -140,7 +140,7 @@ def test_configure_sends_the_documented_sequence(board_env: tuple[Board, FakeBoa
     assert not fake.flags & BoardFlag.RESET
 
 
-def test_cycle_maps_wheels_to_axes_and_signs(board_env: tuple[Board, FakeBoard]) -> None:
+def test_cycle_maps_wheels_to_axes_and_signs(board_env: tuple[Board, FakeFirmware]) -> None:
     board, fake = board_env
     fake.flags = int(BoardFlag.SIMULATOR)
     fake.statuses = [0x00, 0x00]
@@ -154,7 +154,7 @@ def test_cycle_maps_wheels_to_axes_and_signs(board_env: tuple[Board, FakeBoard])
 
 
 def test_cycle_with_swapped_axes(medium: str) -> None:
-    fake = FakeBoard()
+    fake = FakeFirmware()
     fake.flags = 0
     fake.statuses = [0x04, 0x00]
     board, responder = _open(medium, SWAPPED, fake)
@@ -187,7 +187,7 @@ def test_cycle_with_swapped_axes(medium: str) -> None:
     ],
 )
 def test_cycle_raises_board_error_on_bad_state(
-    board_env: tuple[Board, FakeBoard], flags: int, statuses: tuple[int, int], words: tuple[str]
+    board_env: tuple[Board, FakeFirmware], flags: int, statuses: tuple[int, int], words: tuple[str]
 ) -> None:
     board, fake = board_env
     fake.flags = int(flags)
@@ -198,14 +198,18 @@ def test_cycle_raises_board_error_on_bad_state(
         assert word in str(info.value)
 
 
-def test_position_error_with_motor_on_is_not_an_error(board_env: tuple[Board, FakeBoard]) -> None:
+def test_position_error_with_motor_on_is_not_an_error(
+    board_env: tuple[Board, FakeFirmware],
+) -> None:
     board, fake = board_env
     fake.flags = 0
     fake.statuses = [int(Status.POSITION_ERROR), 0]
     assert board.cycle(0.0, 0.0).left_status == Status.POSITION_ERROR
 
 
-def test_chip_command_error_is_board_error_with_status(board_env: tuple[Board, FakeBoard]) -> None:
+def test_chip_command_error_is_board_error_with_status(
+    board_env: tuple[Board, FakeFirmware],
+) -> None:
     board, fake = board_env
     fake.chip_errors = {int(Command.LPES)}
     with pytest.raises(BoardError, match="axis 1 LPES") as info:
@@ -215,7 +219,7 @@ def test_chip_command_error_is_board_error_with_status(board_env: tuple[Board, F
     assert "command error" in str(err) and "motor off" in str(err)
 
 
-def test_chip_command_returns_read_bytes(board_env: tuple[Board, FakeBoard]) -> None:
+def test_chip_command_returns_read_bytes(board_env: tuple[Board, FakeFirmware]) -> None:
     board, fake = board_env
     fake.positions = [-2, 70000]
     assert board.chip_command(0, Command.RDRP) == b"\xff\xff\xff\xfe"
@@ -223,7 +227,7 @@ def test_chip_command_returns_read_bytes(board_env: tuple[Board, FakeBoard]) -> 
     assert board.chip_command(1, RDSTAT_OP) == b"\x84"
 
 
-def test_status_reports_board_and_chip_status(board_env: tuple[Board, FakeBoard]) -> None:
+def test_status_reports_board_and_chip_status(board_env: tuple[Board, FakeFirmware]) -> None:
     board, fake = board_env
     fake.statuses = [0x84, 0x04]
     status = board.status()
@@ -234,7 +238,7 @@ def test_status_reports_board_and_chip_status(board_env: tuple[Board, FakeBoard]
 
 def test_truth_from_simulator_and_none_from_hardware(medium: str) -> None:
     for simulator, expected in ((True, (1.5, -0.25, 0.785398)), (False, None)):
-        fake = FakeBoard(simulator=simulator)
+        fake = FakeFirmware(simulator=simulator)
         board, responder = _open(medium, FAST, fake)
         try:
             pose = board.truth()
@@ -248,7 +252,7 @@ def test_truth_from_simulator_and_none_from_hardware(medium: str) -> None:
             responder.close()  # type: ignore[attr-defined]
 
 
-def _stops(fake: FakeBoard) -> list[tuple[int, int, str]]:
+def _stops(fake: FakeFirmware) -> list[tuple[int, int, str]]:
     return [c for c in _chip_log(fake) if c[1] in (Command.LTRJ, Command.STT)]
 
 
@@ -266,7 +270,7 @@ EXIT_SEQUENCE = [
 ]
 
 
-def test_exit_stops_smoothly_waits_then_motor_off(board_env: tuple[Board, FakeBoard]) -> None:
+def test_exit_stops_smoothly_waits_then_motor_off(board_env: tuple[Board, FakeFirmware]) -> None:
     board, fake = board_env
     with board:
         fake.flags = 0
@@ -278,7 +282,7 @@ def test_exit_stops_smoothly_waits_then_motor_off(board_env: tuple[Board, FakeBo
 
 
 def test_wait_stopped_ends_on_trajectory_complete_or_board_time(
-    board_env: tuple[Board, FakeBoard],
+    board_env: tuple[Board, FakeFirmware],
 ) -> None:
     board, fake = board_env
     fake.statuses = [int(Status.TRAJECTORY_COMPLETE), int(Status.TRAJECTORY_COMPLETE)]
@@ -294,7 +298,7 @@ def test_wait_stopped_ends_on_trajectory_complete_or_board_time(
     assert polls == 12  # first reading, then until more than 10 ms of board time have passed
 
 
-def test_wait_stopped_waits_for_a_wheel_still_moving(board_env: tuple[Board, FakeBoard]) -> None:
+def test_wait_stopped_waits_for_a_wheel_still_moving(board_env: tuple[Board, FakeFirmware]) -> None:
     board, fake = board_env
     fake.statuses = [int(Status.TRAJECTORY_COMPLETE), int(Status.TRAJECTORY_COMPLETE)]
     seen: list[EncoderReading] = []
@@ -310,7 +314,7 @@ def test_wait_stopped_waits_for_a_wheel_still_moving(board_env: tuple[Board, Fak
 
 
 def test_a_long_stop_wait_repeats_the_stop_to_keep_the_watchdog_fed(
-    board_env: tuple[Board, FakeBoard],
+    board_env: tuple[Board, FakeFirmware],
 ) -> None:
     # docs/protocol.md section 8: reads do not feed the watchdog; the host's stop does.
     board, fake = board_env
@@ -326,7 +330,7 @@ def test_a_long_stop_wait_repeats_the_stop_to_keep_the_watchdog_fed(
 
 
 def test_exit_after_error_in_body_still_stops_and_reraises(
-    board_env: tuple[Board, FakeBoard],
+    board_env: tuple[Board, FakeFirmware],
 ) -> None:
     board, fake = board_env
     with pytest.raises(ZeroDivisionError), board:
@@ -336,7 +340,7 @@ def test_exit_after_error_in_body_still_stops_and_reraises(
 
 
 def test_exit_with_silent_board_keeps_original_exception(
-    board_env: tuple[Board, FakeBoard],
+    board_env: tuple[Board, FakeFirmware],
 ) -> None:
     board, fake = board_env
     fake.silent = True
@@ -351,7 +355,7 @@ def test_exit_with_silent_board_keeps_original_exception(
 
 
 def test_exit_after_link_fault_keeps_original_exception() -> None:
-    fake = FakeBoard()
+    fake = FakeFirmware()
     responder = PtyResponder(fake)
     board = Board.open_serial(responder.path, board_settings(FAST))
     try:
@@ -365,7 +369,7 @@ def test_exit_after_link_fault_keeps_original_exception() -> None:
 
 
 def test_exit_without_error_reports_a_failed_stop() -> None:
-    fake = FakeBoard()
+    fake = FakeFirmware()
     responder = PtyResponder(fake)
     board = Board.open_serial(responder.path, board_settings(FAST))
     try:
@@ -376,7 +380,7 @@ def test_exit_without_error_reports_a_failed_stop() -> None:
         responder.close()
 
 
-def _lose_the_link(board: Board, fake: FakeBoard) -> None:
+def _lose_the_link(board: Board, fake: FakeFirmware) -> None:
     """What the loop does: a cycle times out (LinkTimeout), the loop handles it and returns."""
     fake.silent = True
     with pytest.raises(LinkTimeout):
@@ -385,7 +389,7 @@ def _lose_the_link(board: Board, fake: FakeBoard) -> None:
 
 
 def test_a_missed_cycle_is_not_a_lost_link_until_link_loss_s(
-    board_env: tuple[Board, FakeBoard],
+    board_env: tuple[Board, FakeFirmware],
 ) -> None:
     board, fake = board_env
     fake.flags, fake.statuses = 0, [0, 0]  # configured, motors on
@@ -411,7 +415,7 @@ def test_a_missed_cycle_is_not_a_lost_link_until_link_loss_s(
 
 
 def test_cycles_answered_only_damaged_lose_the_link_after_link_loss_s(
-    board_env: tuple[Board, FakeBoard],
+    board_env: tuple[Board, FakeFirmware],
 ) -> None:
     # Every CYCLE is answered RESULT 0x01 (it reached the board damaged): the line is alive, so
     # the request-level count keeps starting again, but no command has reached the board since
@@ -431,7 +435,7 @@ def test_cycles_answered_only_damaged_lose_the_link_after_link_loss_s(
 
 
 def test_a_request_without_deadline_rides_through_more_failures_than_retries(
-    board_env: tuple[Board, FakeBoard],
+    board_env: tuple[Board, FakeFirmware],
 ) -> None:
     board, fake = board_env
     fake.bad_crc_replies = 3 * (FAST.board.retries + 1)  # three rounds of retries
@@ -441,7 +445,7 @@ def test_a_request_without_deadline_rides_through_more_failures_than_retries(
 
 
 def test_exit_after_a_lost_link_makes_one_short_attempt_and_does_not_raise(
-    board_env: tuple[Board, FakeBoard],
+    board_env: tuple[Board, FakeFirmware],
 ) -> None:
     # FAST: reply_timeout_s 0.25, retries 1. Before, exit spent 2 x 0.25 s on the stop and
     # 2 x 0.25 s on motor off (4 frames), then raised that LinkTimeout from a clean body.
@@ -457,7 +461,7 @@ def test_exit_after_a_lost_link_makes_one_short_attempt_and_does_not_raise(
 
 
 def test_exit_after_a_lost_link_that_came_back_stops_fully(
-    board_env: tuple[Board, FakeBoard],
+    board_env: tuple[Board, FakeFirmware],
 ) -> None:
     board, fake = board_env
     with board:
@@ -471,7 +475,7 @@ def test_exit_after_a_lost_link_that_came_back_stops_fully(
 
 
 def test_exit_after_a_lost_link_notes_the_attempt_on_the_body_error(
-    board_env: tuple[Board, FakeBoard],
+    board_env: tuple[Board, FakeFirmware],
 ) -> None:
     board, fake = board_env
     with pytest.raises(LinkTimeout, match="no valid reply") as info, board:
@@ -483,7 +487,7 @@ def test_exit_after_a_lost_link_notes_the_attempt_on_the_body_error(
 
 
 def test_exit_with_a_link_dying_during_exit_gives_up_after_one_request(
-    board_env: tuple[Board, FakeBoard],
+    board_env: tuple[Board, FakeFirmware],
 ) -> None:
     # The link looked fine, so the stop is tried until board.link_loss_s has passed without a
     # valid exchange and more than board.retries attempts went unanswered (FAST: a 0.25 s
@@ -505,7 +509,7 @@ def test_open_serial_missing_port() -> None:
         Board.open_serial("/dev/ttyNOPE", board_settings(FAST))
 
 
-def test_stats_come_from_the_link(board_env: tuple[Board, FakeBoard]) -> None:
+def test_stats_come_from_the_link(board_env: tuple[Board, FakeFirmware]) -> None:
     board, _ = board_env
     board.ping()
     board.read_encoders()
@@ -584,7 +588,7 @@ def test_cycle_leaves_an_lpes_tripped_axis_off_until_the_host_clears_it(firmware
 
 
 def test_a_board_that_only_ever_answers_bad_crc_is_given_up(
-    board_env: tuple[Board, FakeBoard],
+    board_env: tuple[Board, FakeFirmware],
 ) -> None:
     # Each RESULT 0x01 shows the link alive; a request never answered otherwise still ends.
     from amr_hil_drivers.board import REQUEST_PATIENCE

@@ -1,6 +1,6 @@
 """CanLink over python-can's own ``virtual`` interface: segmentation, SEQ, retries, faults.
 
-The board side is ``FakeBoard`` (tests/helpers) behind a second virtual Bus on the same
+The board side is ``FakeFirmware`` (tests/helpers) behind a second virtual Bus on the same
 channel, speaking the CAN mapping of docs/protocol.md through the protocol codec.
 """
 
@@ -15,7 +15,7 @@ from collections.abc import Iterator
 
 import can
 import pytest
-from helpers import PATIENT_S, TIMEOUT_S, CanResponder, FakeBoard
+from helpers import PATIENT_S, TIMEOUT_S, CanResponder, FakeFirmware
 
 from amr_hil_drivers.can_link import CanLink
 from amr_hil_drivers.can_mapping import CanReassembler, can_frames
@@ -40,7 +40,7 @@ def channel() -> str:
 
 @pytest.fixture
 def can_board(channel: str) -> Iterator[CanResponder]:
-    responder = CanResponder(FakeBoard(), channel)
+    responder = CanResponder(FakeFirmware(), channel)
     yield responder
     responder.close()
 
@@ -145,7 +145,7 @@ def test_other_nodes_frames_inside_our_id_range_are_ignored(
 def test_reply_with_a_lost_middle_segment_is_retried_at_once(channel: str) -> None:
     """A segment after a gap shows the chain is broken (docs/protocol.md section 10): the host
     retries at once instead of waiting out reply_timeout_s (here 2 s)."""
-    board = FakeBoard()
+    board = FakeFirmware()
     bus = can.Bus(interface="virtual", channel=channel)
     stop = threading.Event()
 

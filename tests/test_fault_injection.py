@@ -13,7 +13,7 @@ from pathlib import Path
 import can
 import pytest
 import serial
-from helpers import CanResponder, FakeBoard
+from helpers import CanResponder, FakeFirmware
 from helpers.paths import PATH_3_2
 
 from amr_hil.config import BoardConfig, Config
@@ -216,7 +216,7 @@ def test_can_faults_in_lockstep_are_deterministic_by_seed() -> None:
 
 
 def test_can_faults_in_front_of_a_wall_clock_bus() -> None:
-    responder = CanResponder(FakeBoard(), "faulty-virtual")
+    responder = CanResponder(FakeFirmware(), "faulty-virtual")
     try:
         bus = can.Bus(interface="faulty", channel="?dup=1&seed=1&bus=virtual:faulty-virtual")
         assert isinstance(bus, FaultyBus)

@@ -1,7 +1,8 @@
 """Unit-level logic of the loop against a small test double of the Board (documented interface).
 
-The double is an ideal robot: the wheels take the commanded rim speed at once, positions are
-integrated on the virtual clock, counts are 32-bit (started near +2^31 so they wrap mid-run).
+The double is ``FakeBoardPort`` (tests/helpers/fake_board.py), an ideal robot: the wheels take
+the commanded rim speed at once, positions are integrated on the virtual clock, counts are 32-bit
+(started near +2^31 so they wrap mid-run).
 The end-to-end behaviour over the real emulator is in test_run_cli.py and test_faults.py.
 """
 
@@ -9,125 +10,28 @@ from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass
 from typing import Any
 
 import pytest
-from helpers import problems
+from helpers import FakeBoardPort, problems
 from helpers.paths import PATH_3_2
 
 from amr_hil.config import load_config
 from amr_hil.control import MotionController
-from amr_hil.kinematics import Pose2D, WheelSpeeds, integrate_arc, wheels_to_body
+from amr_hil.kinematics import Pose2D, WheelSpeeds
 from amr_hil.limits import scale_towards_stop
 from amr_hil.log import topics
 from amr_hil.loop import ControlLoop, LoopOptions, compose, relative
 from amr_hil.path import load_path
 from amr_hil.safety import Stop, StopReason, StopRequest
-from amr_hil.settings import board_settings, emulator_settings, wheel_units
-from amr_hil_drivers.board import TruthReading, reading_fault
-from amr_hil_drivers.clock import VirtualClock
-from amr_hil_drivers.errors import BoardError, ExchangeMissed, LinkTimeout
-from amr_hil_drivers.lm629 import Status
+from amr_hil.settings import board_settings, emulator_settings
+from amr_hil_drivers.board import EncoderReading, reading_fault
+from amr_hil_drivers.errors import BoardError, LinkTimeout
+from amr_hil_drivers.lm629 import Status, wrap_i32
 
 CONFIG = load_config()
 SETTINGS = board_settings(CONFIG)
 LEFT, RIGHT = CONFIG.wheels.left_sign, CONFIG.wheels.right_sign
-
-
-@dataclass(frozen=True)
-class FakeReading:
-    board_time_us: int
-    left_counts: int
-    right_counts: int
-    left_status: int = 0
-    right_status: int = 0
-    board_flags: int = 0
-
-
-def _i32(value: int) -> int:
-    return ((value + 2**31) % 2**32) - 2**31
-
-
-class FakeBoard:
-    """Ideal wheels on a virtual clock; faults injected by time."""
-
-    def __init__(self, start_counts: int = 2**31 - 5000) -> None:
-        self.clock = VirtualClock(0.0, on_advance=self._advance)
-        self.counts_per_m = wheel_units(CONFIG).counts_per_m
-        self.t_s = 0.0
-        self.left_m = self.right_m = 0.0
-        self.start_counts = start_counts
-        self.command = WheelSpeeds(0.0, 0.0)
-        self.pose = Pose2D(0.0, 0.0, 0.0)  # the board's own truth frame: starts at its origin
-        self.calls: list[str] = []
-        self.commands: list[WheelSpeeds] = []
-        self.link_fault_at_s: float | None = None
-        self.missed_s: tuple[float, float] | None = None  # cycles get no reply in this window
-        self.status_at_s: float | None = None
-        self.flags_at_s: float | None = None
-        self.stopping = False
-
-    def _advance(self, t_s: float) -> None:
-        dt = t_s - self.t_s
-        if self.stopping:
-            self.command = WheelSpeeds(0.0, 0.0)
-        v, omega = wheels_to_body(self.command, CONFIG.robot.half_track)
-        self.pose = integrate_arc(self.pose, v, omega, dt)
-        self.left_m += self.command.left_mps * dt
-        self.right_m += self.command.right_mps * dt
-        self.t_s = t_s
-
-    def _reading(self) -> FakeReading:
-        status = Status.POSITION_ERROR | Status.MOTOR_OFF
-        late = self.status_at_s is not None and self.t_s >= self.status_at_s
-        flagged = self.flags_at_s is not None and self.t_s >= self.flags_at_s
-        return FakeReading(
-            board_time_us=round(self.t_s * 1e6) % 2**32,
-            # Raw chip counts: config.wheels signs (right motor mirror-mounted, -1).
-            left_counts=_i32(self.start_counts + LEFT * round(self.left_m * self.counts_per_m)),
-            right_counts=_i32(self.start_counts + RIGHT * round(self.right_m * self.counts_per_m)),
-            left_status=int(status) if late else 0,
-            board_flags=0x02 if flagged else 0,
-        )
-
-    def cycle(
-        self, left_mps: float, right_mps: float, *, deadline_s: float | None = None
-    ) -> FakeReading:
-        if self.link_fault_at_s is not None and self.t_s >= self.link_fault_at_s:
-            raise LinkTimeout("fake: no reply")
-        if self.missed_s is not None and self.missed_s[0] <= self.t_s < self.missed_s[1]:
-            self.calls.append("missed")
-            raise ExchangeMissed("fake: the request was lost")  # the command did not arrive
-        self.calls.append("cycle")
-        self.command = WheelSpeeds(left_mps, right_mps)
-        self.commands.append(self.command)
-        reading = self._reading()
-        self.check(reading)
-        return reading
-
-    def check(self, reading: FakeReading) -> None:
-        """The driver's own classification, as ``Board.check``."""
-        fault = reading_fault(reading, SETTINGS, "fake")  # type: ignore[arg-type]
-        if fault is not None:
-            raise fault
-
-    def read_encoders(self) -> FakeReading:
-        self.calls.append("read_encoders")
-        return self._reading()
-
-    def read_truth(self, *, deadline_s: float | None = None) -> TruthReading:
-        return TruthReading(self.pose, round(self.t_s * 1e6) % 2**32)
-
-    def set_watchdog(self, period_s: float) -> None:
-        self.calls.append("set_watchdog")
-
-    def stop_smoothly(self) -> None:
-        self.calls.append("stop_smoothly")
-        self.stopping = True
-
-    def motor_off(self) -> None:
-        self.calls.append("motor_off")
 
 
 class ListLog:
@@ -148,7 +52,7 @@ class ListLog:
 
 
 def _run(
-    board: FakeBoard, *, log: Any = None, controller: Any = None, **options: Any
+    board: FakeBoardPort, *, log: Any = None, controller: Any = None, **options: Any
 ) -> tuple[Any, Any]:
     """The 3.2 path on ``board``: the real controller and a ListLog unless given; ``options``
     are LoopOptions overrides (truth every cycle unless said) and ``stop_request``."""
@@ -192,17 +96,17 @@ def test_the_drivers_classification_picks_the_stop() -> None:
     from amr_hil.loop import board_error_stop
 
     tripped = int(Status.POSITION_ERROR | Status.MOTOR_OFF)
-    err = reading_fault(FakeReading(0, 0, 0, right_status=tripped), SETTINGS)  # type: ignore[arg-type]
+    err = reading_fault(EncoderReading(0, 0, 0, 0, tripped, 0), SETTINGS)
     assert err is not None and board_error_stop(err).reason is StopReason.BOARD_ERROR
     assert "right wheel" in str(err) and "position-error limit" in str(err)
-    watchdog = reading_fault(FakeReading(0, 0, 0, board_flags=0x01), SETTINGS)  # type: ignore[arg-type]
+    watchdog = reading_fault(EncoderReading(0, 0, 0, 0, 0, 0x01), SETTINGS)
     assert watchdog is not None and board_error_stop(watchdog).reason is StopReason.WATCHDOG
     # The simulator flag alone is not a fault.
-    assert reading_fault(FakeReading(0, 0, 0, board_flags=0x04), SETTINGS) is None  # type: ignore[arg-type]
+    assert reading_fault(EncoderReading(0, 0, 0, 0, 0, 0x04), SETTINGS) is None
 
 
 def test_missed_cycles_keep_the_command_and_lose_no_odometry() -> None:
-    board = FakeBoard()
+    board = FakeBoardPort(CONFIG)
     board.missed_s = (5.0, 5.08)  # 8 cycles of a lossy link, shorter than board.link_loss_s
     result, log = _run(board)
     assert result.stop.reason is StopReason.PATH_COMPLETE and result.motors_off
@@ -224,7 +128,7 @@ def test_missed_cycles_keep_the_command_and_lose_no_odometry() -> None:
 
 
 def test_completes_the_path_then_motor_off() -> None:
-    board = FakeBoard()
+    board = FakeBoardPort(CONFIG)
     result, log = _run(board)
     assert result.stop.reason is StopReason.PATH_COMPLETE
     assert result.path_complete and result.motors_off
@@ -244,15 +148,15 @@ def test_completes_the_path_then_motor_off() -> None:
     # The start event holds the initial reading, as /wheels/encoder logs counts (forward +).
     start = log.topic(topics.EVENTS)[0]
     assert (start["left_counts"], start["right_counts"]) == (
-        _i32(LEFT * board.start_counts),
-        _i32(RIGHT * board.start_counts),
+        wrap_i32(LEFT * board.start_counts),
+        wrap_i32(RIGHT * board.start_counts),
     )
     reached = [m["target"] for m in log.topic(topics.EVENTS) if m["event"] == "motion_reached"]
     assert reached == [1, 2, 3, 4, 5, 6]
 
 
 def test_one_exchange_per_cycle_with_one_period_of_command_latency() -> None:
-    board = FakeBoard()
+    board = FakeBoardPort(CONFIG)
     _, log = _run(board, duration_s=1.0)
     controller = log.topic(topics.CONTROLLER)
     sent = log.topic(topics.WHEELS_COMMAND)
@@ -270,7 +174,7 @@ def test_one_exchange_per_cycle_with_one_period_of_command_latency() -> None:
 
 
 def test_duration_ends_the_run_with_a_ramp_within_the_acceleration_limit() -> None:
-    board = FakeBoard()
+    board = FakeBoardPort(CONFIG)
     result, _ = _run(board, duration_s=1.0)
     assert result.targets_reached == 0  # still on the way to motion 1 at 1 s
     assert result.stop.reason is StopReason.DURATION
@@ -289,12 +193,12 @@ def test_duration_ends_the_run_with_a_ramp_within_the_acceleration_limit() -> No
 
 
 def test_a_stop_request_ramps_down_and_reports_its_reason() -> None:
-    board = FakeBoard()
+    board = FakeBoardPort(CONFIG)
     request = StopRequest()
 
     original = board.cycle
 
-    def cycle(left: float, right: float, **kwargs: Any) -> FakeReading:
+    def cycle(left: float, right: float, **kwargs: Any) -> EncoderReading:
         if board.t_s >= 5.0:
             request.request(StopReason.INTERRUPTED, "interrupted (Ctrl-C)")
         return original(left, right, **kwargs)
@@ -309,7 +213,7 @@ def test_a_stop_request_ramps_down_and_reports_its_reason() -> None:
 
 
 def test_link_fault_stops_at_once_and_names_the_watchdog() -> None:
-    board = FakeBoard()
+    board = FakeBoardPort(CONFIG)
     board.link_fault_at_s = 3.0
     result, log = _run(board)
     assert result.stop.reason is StopReason.LINK_FAULT
@@ -328,7 +232,7 @@ def test_link_fault_stops_at_once_and_names_the_watchdog() -> None:
 
 
 def test_position_error_uses_the_chips_stop_then_motor_off() -> None:
-    board = FakeBoard()
+    board = FakeBoardPort(CONFIG)
     board.status_at_s = 4.0
     result, _ = _run(board)
     assert result.stop.reason is StopReason.BOARD_ERROR
@@ -338,7 +242,7 @@ def test_position_error_uses_the_chips_stop_then_motor_off() -> None:
 
 
 def test_a_board_that_refuses_the_fault_stop_still_gets_motor_off_and_says_so() -> None:
-    board = FakeBoard()
+    board = FakeBoardPort(CONFIG)
     board.status_at_s = 4.0
 
     def refuse() -> None:
@@ -354,7 +258,7 @@ def test_a_board_that_refuses_the_fault_stop_still_gets_motor_off_and_says_so() 
 
 
 def test_unexpected_reset_is_reported() -> None:
-    board = FakeBoard()
+    board = FakeBoardPort(CONFIG)
     board.flags_at_s = 1.0
     result, _ = _run(board)
     assert result.stop.reason is StopReason.BOARD_RESET
@@ -362,7 +266,7 @@ def test_unexpected_reset_is_reported() -> None:
 
 
 def test_an_exception_in_the_cycle_stops_the_wheels_and_is_reported() -> None:
-    board = FakeBoard()
+    board = FakeBoardPort(CONFIG)
     path = load_path(PATH_3_2)
     inner = MotionController(path, CONFIG)
 
@@ -384,7 +288,7 @@ def test_an_exception_in_the_cycle_stops_the_wheels_and_is_reported() -> None:
 def test_a_failing_log_ramps_down_and_says_so() -> None:
     from amr_hil.log import LogError
 
-    board = FakeBoard()
+    board = FakeBoardPort(CONFIG)
 
     class Broken(ListLog):
         def write(self, topic: str, log_time_ns: int, message: Any) -> None:
@@ -439,7 +343,7 @@ def test_a_log_failing_with_os_error_ramps_down_like_any_failing_log() -> None:
     # The unthreaded writer (lockstep runs) raises the file's own OSError when the disk is full.
     import errno
 
-    board = FakeBoard()
+    board = FakeBoardPort(CONFIG)
 
     class Full(ListLog):
         def write(self, topic: str, log_time_ns: int, message: Any) -> None:
@@ -464,14 +368,15 @@ def test_an_encoder_jump_is_no_motion_and_ends_the_run_as_a_board_fault() -> Non
     import dataclasses
     import itertools
 
-    class Jumping(FakeBoard):
-        def _reading(self) -> FakeReading:
+    class Jumping(FakeBoardPort):
+        def _reading(self) -> EncoderReading:
             reading = super()._reading()
             if self.t_s >= 2.0:
-                return dataclasses.replace(reading, left_counts=_i32(reading.left_counts - 10**6))
+                jumped = wrap_i32(reading.left_counts - 10**6)
+                return dataclasses.replace(reading, left_counts=jumped)
             return reading
 
-    board = Jumping()
+    board = Jumping(CONFIG)
     result, log = _run(board)
     assert result.stop.reason is StopReason.BOARD_ERROR
     assert "left encoder jumped -100" in result.stop.message
@@ -542,9 +447,9 @@ def test_signals_after_the_abort_are_ignored_while_the_exit_stops_the_motors() -
 
 
 def test_a_link_lost_at_the_first_reading_is_a_link_fault_not_an_internal_error() -> None:
-    board = FakeBoard()
+    board = FakeBoardPort(CONFIG)
 
-    def no_reply() -> FakeReading:
+    def no_reply() -> EncoderReading:
         raise LinkTimeout("fake: no reply")
 
     board.read_encoders = no_reply  # type: ignore[method-assign]
@@ -557,7 +462,7 @@ def test_a_link_lost_at_the_first_reading_is_a_link_fault_not_an_internal_error(
 
 @pytest.mark.slow
 def test_a_link_lost_at_the_final_motor_off_is_no_clean_exit() -> None:
-    board = FakeBoard()
+    board = FakeBoardPort(CONFIG)
 
     def no_reply() -> None:
         raise LinkTimeout("fake: no reply")
@@ -576,7 +481,7 @@ def test_log_times_are_the_wall_clock_of_the_first_deadline_plus_the_run_clock()
     log = ListLog()
     wall_at_start_ns = 1_760_000_000_000_000_000
     path = load_path(PATH_3_2)
-    board = FakeBoard()
+    board = FakeBoardPort(CONFIG)
     loop = ControlLoop(
         board=board,
         controller=MotionController(path, CONFIG),

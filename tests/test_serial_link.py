@@ -1,6 +1,6 @@
 """SerialLink over real ptys and loop://: requests, retries, CRC errors, stale replies, faults.
 
-The board side here is ``FakeBoard`` (tests/helpers), a small responder built on the protocol
+The board side here is ``FakeFirmware`` (tests/helpers), a small responder built on the protocol
 codec, run behind the master end of a real pty (``PtyResponder``). It is not the emulator: it
 exists to inject faults (silence, corrupted or late replies).
 """
@@ -17,7 +17,7 @@ from collections.abc import Iterator
 
 import pytest
 import serial
-from helpers import PATIENT_S, TIMEOUT_S, FakeBoard, PtyResponder
+from helpers import PATIENT_S, TIMEOUT_S, FakeFirmware, PtyResponder
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -51,7 +51,7 @@ from amr_hil_firmware_sim.world import EmulatedWorld
 
 @pytest.fixture
 def pty_board() -> Iterator[PtyResponder]:
-    responder = PtyResponder(FakeBoard())
+    responder = PtyResponder(FakeFirmware())
     yield responder
     responder.close()
 
@@ -301,7 +301,7 @@ def test_one_flipped_request_header_bit_is_retried(
         assert lnk.stats.board_crc_errors == board_crc_errors
 
 
-class _BadLengthBoard(FakeBoard):
+class _BadLengthBoard(FakeFirmware):
     """Answers every request 0x02, as a firmware of another protocol version would."""
 
     def handle(self, frame: Frame) -> list[Frame]:
@@ -439,7 +439,7 @@ def test_reply_split_across_reads_survives_a_host_stall_past_the_frame_timeout()
     """A USB adapter delivers a reply in two chunks; the host reads the first, is held up for
     longer than the 20 ms frame timeout, then finds the rest waiting. The rest arrived in time,
     so the frame is good (docs/protocol.md section 4), not abandoned and retried."""
-    board = FakeBoard()
+    board = FakeFirmware()
     master, slave = os.openpty()
     tty.setraw(slave)
     stop = threading.Event()

@@ -1,10 +1,16 @@
-"""Board-side test doubles for the link and Board tests (not the emulator).
+"""The fake board, one per side of the link (neither duplicates the other).
 
-``FakeBoard`` is a small responder built on the protocol codec with knobs to inject faults
-(silence, corrupted, late or wrong replies, chip errors); it records every request.
-``PtyResponder`` runs one behind the master end of a real pty (the host opens ``path``);
-``CanResponder`` runs one on a python-can ``virtual`` bus channel. Board-level tests can swap in
-the real emulator through their fixtures.
+``FakeFirmware`` is the board side: the firmware's end of docs/protocol.md, a small responder
+built on the protocol codec with knobs to inject faults (silence, corrupted, late or wrong
+replies, chip errors); it records every request. ``PtyResponder`` runs one behind the master end
+of a real pty (the host opens ``path``); ``CanResponder`` runs one on a python-can ``virtual``
+bus channel. The link and Board tests drive it through the real driver; board-level tests can
+swap in the real emulator through their fixtures.
+
+``FakeBoardPort`` is the host side: what the control loop sees of a ``Board``
+(``amr_hil.loop.BoardPort``), with no protocol under it: ideal wheels on a virtual clock, the
+driver's own reading type and fault classification, faults injected by time. The loop tests
+use it.
 """
 
 from __future__ import annotations
@@ -17,11 +23,23 @@ import tty
 
 import can
 
+from amr_hil.config import Config
+from amr_hil.kinematics import Pose2D, WheelSpeeds, integrate_arc, wheels_to_body
+from amr_hil.settings import board_settings, wheel_units
+from amr_hil_drivers.board import EncoderReading, TruthReading, reading_fault
 from amr_hil_drivers.can_mapping import CanReassembler, can_frames
+from amr_hil_drivers.clock import VirtualClock
 from amr_hil_drivers.codes import BoardFlag, PingFlag, Result
-from amr_hil_drivers.errors import ProtocolError
+from amr_hil_drivers.errors import ExchangeMissed, LinkTimeout, ProtocolError
 from amr_hil_drivers.framing import Frame, FrameDecoder, encode_frame
-from amr_hil_drivers.lm629 import RDSTAT_OP, Command, Status, TrajectoryControl, decode_ltrj
+from amr_hil_drivers.lm629 import (
+    RDSTAT_OP,
+    Command,
+    Status,
+    TrajectoryControl,
+    decode_ltrj,
+    wrap_i32,
+)
 from amr_hil_drivers.messages import (
     AckReply,
     BoardResetRequest,
@@ -51,8 +69,8 @@ TIMEOUT_S = 0.03  # for tests that wait out timeouts on purpose
 PATIENT_S = 0.25  # for tests that count exact attempts: a busy machine must not cause retries
 
 
-class FakeBoard:
-    """Board side of docs/protocol.md with knobs for faults; records every request."""
+class FakeFirmware:
+    """The board side of docs/protocol.md with knobs for faults; records every request."""
 
     def __init__(self, *, simulator: bool = True) -> None:
         self.simulator = simulator
@@ -182,9 +200,9 @@ class FakeBoard:
 
 
 class PtyResponder:
-    """A FakeBoard behind the master end of a real pty; the host opens ``path``."""
+    """A FakeFirmware behind the master end of a real pty; the host opens ``path``."""
 
-    def __init__(self, board: FakeBoard) -> None:
+    def __init__(self, board: FakeFirmware) -> None:
         self.board = board
         self.master, self.slave = os.openpty()
         tty.setraw(self.slave)  # a fresh slave is cooked: echo and ICRNL would mangle frames
@@ -225,9 +243,9 @@ class PtyResponder:
 
 
 class CanResponder:
-    """A FakeBoard on a virtual CAN bus; ``truncate`` drops the last segment of N replies."""
+    """A FakeFirmware on a virtual CAN bus; ``truncate`` drops the last segment of N replies."""
 
-    def __init__(self, board: FakeBoard, channel: str) -> None:
+    def __init__(self, board: FakeFirmware, channel: str) -> None:
         self.board = board
         self.bus = can.Bus(interface="virtual", channel=channel)
         self.reassembler = CanReassembler()
@@ -264,3 +282,96 @@ class CanResponder:
         self._stop.set()
         self._thread.join(timeout=1)
         self.bus.shutdown()
+
+
+class FakeBoardPort:
+    """The host side: ideal wheels on a virtual clock behind the ``Board`` methods the loop
+    uses. The wheels take the commanded rim speed at once; positions are integrated on the
+    clock, counts are 32-bit raw chip counts (``config.wheels`` signs, started near +2^31 so they
+    wrap mid-run); the truth pose starts at the board's origin. Faults by time: a lost link
+    (``link_fault_at_s``), cycles that get no reply (``missed_s``), a tripped position-error
+    status (``status_at_s``), an unexpected reset (``flags_at_s``)."""
+
+    def __init__(self, config: Config, start_counts: int = 2**31 - 5000) -> None:
+        self.config = config
+        self.settings = board_settings(config)
+        self.clock = VirtualClock(0.0, on_advance=self._advance)
+        self.counts_per_m = wheel_units(config).counts_per_m
+        self.t_s = 0.0
+        self.left_m = self.right_m = 0.0
+        self.start_counts = start_counts
+        self.command = WheelSpeeds(0.0, 0.0)
+        self.pose = Pose2D(0.0, 0.0, 0.0)  # the board's own truth frame: starts at its origin
+        self.calls: list[str] = []
+        self.commands: list[WheelSpeeds] = []
+        self.link_fault_at_s: float | None = None
+        self.missed_s: tuple[float, float] | None = None  # cycles get no reply in this window
+        self.status_at_s: float | None = None
+        self.flags_at_s: float | None = None
+        self.stopping = False
+
+    def _advance(self, t_s: float) -> None:
+        dt = t_s - self.t_s
+        if self.stopping:
+            self.command = WheelSpeeds(0.0, 0.0)
+        v, omega = wheels_to_body(self.command, self.config.robot.half_track)
+        self.pose = integrate_arc(self.pose, v, omega, dt)
+        self.left_m += self.command.left_mps * dt
+        self.right_m += self.command.right_mps * dt
+        self.t_s = t_s
+
+    def raw_counts(self, travel_m: float, sign: int) -> int:
+        """The chip's 32-bit count after ``travel_m`` of a wheel mounted with ``sign``."""
+        return wrap_i32(self.start_counts + sign * round(travel_m * self.counts_per_m))
+
+    def _reading(self) -> EncoderReading:
+        status = Status.POSITION_ERROR | Status.MOTOR_OFF
+        late = self.status_at_s is not None and self.t_s >= self.status_at_s
+        flagged = self.flags_at_s is not None and self.t_s >= self.flags_at_s
+        wheels = self.config.wheels
+        return EncoderReading(
+            board_time_us=round(self.t_s * 1e6) % 2**32,
+            left_counts=self.raw_counts(self.left_m, wheels.left_sign),
+            right_counts=self.raw_counts(self.right_m, wheels.right_sign),
+            left_status=int(status) if late else 0,
+            right_status=0,
+            board_flags=int(BoardFlag.RESET) if flagged else 0,
+        )
+
+    def cycle(
+        self, left_mps: float, right_mps: float, *, deadline_s: float | None = None
+    ) -> EncoderReading:
+        if self.link_fault_at_s is not None and self.t_s >= self.link_fault_at_s:
+            raise LinkTimeout("fake: no reply")
+        if self.missed_s is not None and self.missed_s[0] <= self.t_s < self.missed_s[1]:
+            self.calls.append("missed")
+            raise ExchangeMissed("fake: the request was lost")  # the command did not arrive
+        self.calls.append("cycle")
+        self.command = WheelSpeeds(left_mps, right_mps)
+        self.commands.append(self.command)
+        reading = self._reading()
+        self.check(reading)
+        return reading
+
+    def check(self, reading: EncoderReading) -> None:
+        """The driver's own classification, as ``Board.check``."""
+        fault = reading_fault(reading, self.settings, "fake")
+        if fault is not None:
+            raise fault
+
+    def read_encoders(self) -> EncoderReading:
+        self.calls.append("read_encoders")
+        return self._reading()
+
+    def read_truth(self, *, deadline_s: float | None = None) -> TruthReading:
+        return TruthReading(self.pose, round(self.t_s * 1e6) % 2**32)
+
+    def set_watchdog(self, period_s: float) -> None:
+        self.calls.append("set_watchdog")
+
+    def stop_smoothly(self) -> None:
+        self.calls.append("stop_smoothly")
+        self.stopping = True
+
+    def motor_off(self) -> None:
+        self.calls.append("motor_off")
