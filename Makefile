@@ -25,9 +25,10 @@ test: install firmware-host
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest
 
-# The inner loop: everything but the real-time (subprocess, pty) and slow tests.
+# The inner loop: everything but the real-time (subprocess, pty) and slow tests, with fewer
+# hypothesis examples per property (profile amr-hil-fast, tests/conftest.py).
 test-fast: install firmware-host
-	$(BIN)/python -m pytest -m "not realtime and not slow"
+	$(BIN)/python -m pytest -m "not realtime and not slow" --hypothesis-profile=amr-hil-fast
 
 # The ATmega2560 board firmware (firmware/ports/avr, docs/firmware.md): avr-gcc -Os, fails past
 # 16 KB of flash or 1 KB of static RAM; needs the Debian packages gcc-avr and avr-libc.

@@ -275,14 +275,27 @@ def test_limit_along_holds_every_limit_for_any_command(
 def _switch_speed_by_search(
     old: tuple[float, float], new: tuple[float, float], step: float
 ) -> float:
-    """Largest r on a grid with min over tau (grid) of max_i |tau new_i - r old_i| <= step."""
+    """Largest r on a grid with min over tau (grid) of max_i |tau new_i - r old_i| <= step.
+
+    The gap grows with r (for r1 < r2, tau r1 / r2 does for r1 what tau does for r2, scaled by
+    r1 / r2 <= 1), so the grid of r is bisected rather than scanned: 11 gaps instead of 2001."""
     taus = np.linspace(0.0, 20.0, 20001)
-    best = 0.0
-    for r in np.linspace(0.0, 2.0, 2001):
-        gap = np.max(np.abs(taus[:, None] * np.array(new) - r * np.array(old)), axis=1).min()
-        if gap <= step:
-            best = r
-    return float(best)
+    rs = np.linspace(0.0, 2.0, 2001)
+
+    def gap(r: float) -> float:
+        spread = np.abs(taus[:, None] * np.array(new) - r * np.array(old))
+        return float(np.max(spread, axis=1).min())
+
+    if gap(rs[-1]) <= step:
+        return float(rs[-1])
+    lo, hi = 0, len(rs) - 1  # gap(rs[lo]) <= step < gap(rs[hi]); rs[0] = 0 has gap 0 (tau 0)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if gap(rs[mid]) <= step:
+            lo = mid
+        else:
+            hi = mid
+    return float(rs[lo])
 
 
 @pytest.mark.parametrize(
