@@ -444,6 +444,7 @@ def test_a_request_without_deadline_rides_through_more_failures_than_retries(
     assert not board.link_lost
 
 
+@pytest.mark.realtime  # waits out the link loss in wall time
 def test_exit_after_a_lost_link_makes_one_short_attempt_and_does_not_raise(
     board_env: tuple[Board, FakeFirmware],
 ) -> None:
@@ -460,6 +461,7 @@ def test_exit_after_a_lost_link_makes_one_short_attempt_and_does_not_raise(
     assert board.link.closed and board.link.retries == FAST.board.retries
 
 
+@pytest.mark.realtime  # waits out the link loss in wall time
 def test_exit_after_a_lost_link_that_came_back_stops_fully(
     board_env: tuple[Board, FakeFirmware],
 ) -> None:
@@ -474,6 +476,7 @@ def test_exit_after_a_lost_link_that_came_back_stops_fully(
     assert board.link.closed
 
 
+@pytest.mark.realtime  # waits out the link loss in wall time
 def test_exit_after_a_lost_link_notes_the_attempt_on_the_body_error(
     board_env: tuple[Board, FakeFirmware],
 ) -> None:
@@ -486,6 +489,7 @@ def test_exit_after_a_lost_link_notes_the_attempt_on_the_body_error(
     assert "1 attempt(s)" in notes[0]
 
 
+@pytest.mark.realtime  # waits out reply timeouts in wall time
 def test_exit_with_a_link_dying_during_exit_gives_up_after_one_request(
     board_env: tuple[Board, FakeFirmware],
 ) -> None:
@@ -587,6 +591,7 @@ def test_cycle_leaves_an_lpes_tripped_axis_off_until_the_host_clears_it(firmware
         assert not (reply.status0 | reply.status1) & tripped  # both motors on again
 
 
+@pytest.mark.realtime  # waits out REQUEST_PATIENCE x link_loss_s of wall time
 def test_a_board_that_only_ever_answers_bad_crc_is_given_up(
     board_env: tuple[Board, FakeFirmware],
 ) -> None:

@@ -74,6 +74,7 @@ def test_ticker_rejects_a_bad_period() -> None:
         Ticker(VirtualClock(), 0.0)
 
 
+@pytest.mark.realtime
 def test_wall_clock_ticker_does_not_drift() -> None:
     # 60 cycles at 200 Hz with 2 ms of work each: relative sleeps would end 60 * 2 ms late.
     clock = WallClock()

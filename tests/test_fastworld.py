@@ -136,7 +136,10 @@ def test_every_sample_equals_the_reference_through_ramps_stops_and_stick_slip() 
     assert fast.fast.samples_reference > 0  # and stick/slip samples went to the reference
 
 
-@pytest.mark.parametrize("chunk", [7, 39, 1000])
+@pytest.mark.parametrize(
+    "chunk",  # 10 000 samples on the reference models each: make test-fast keeps one
+    [pytest.param(7, marks=pytest.mark.slow), 39, pytest.param(1000, marks=pytest.mark.slow)],
+)
 def test_chunks_of_samples_in_one_call_equal_the_reference(chunk: int) -> None:
     run_both(DRIVE, 10_000, chunk=chunk)
 

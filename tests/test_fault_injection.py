@@ -125,6 +125,7 @@ def _lockstep_run(url_options: str, cycles: int) -> tuple[LinkStats, list[tuple[
             return board.stats, readings, failed
 
 
+@pytest.mark.slow  # four lockstep runs of 300 cycles
 def test_lockstep_faults_are_deterministic_by_seed() -> None:
     first = _lockstep_run(f"{ONE_PERCENT}&seed=3", 300)
     again = _lockstep_run(f"{ONE_PERCENT}&seed=3", 300)
@@ -171,6 +172,7 @@ def test_a_request_with_a_deadline_gives_up_at_it_not_a_poll_later(budget_s: flo
             assert link.port.timeout == 0.01  # the poll is back for the next request
 
 
+@pytest.mark.realtime
 def test_faults_over_a_real_pty_to_the_emulator() -> None:
     board = RealTimeBoard(emulator_settings(Config()))
     with serving_in_thread(board) as path:
@@ -189,6 +191,7 @@ def test_faults_over_a_real_pty_to_the_emulator() -> None:
     assert port.from_board.counts.duplicated > 0  # type: ignore[attr-defined]
 
 
+@pytest.mark.slow  # three lockstep runs of 300 cycles
 def test_can_faults_in_lockstep_are_deterministic_by_seed() -> None:
     def run(seed: int) -> tuple[LinkStats, int]:
         config = PROMPT
@@ -266,6 +269,7 @@ def test_a_link_lost_before_the_loop_is_a_link_fault_not_a_user_error(
     assert during in err[0] and "error:" not in err[0]
 
 
+@pytest.mark.slow  # a logged lockstep run
 def test_a_run_that_loses_its_link_logs_the_final_counters_and_the_message(
     tmp_path: Path,
 ) -> None:
@@ -315,6 +319,7 @@ def test_a_run_that_loses_its_link_logs_the_final_counters_and_the_message(
     assert s.link["timeouts"] == links[0]["timeouts"] and s.ended.startswith("link_fault: ")
 
 
+@pytest.mark.slow  # the whole 3.2 path through the CLI in lockstep
 def test_the_section_3_2_path_rides_through_one_percent_faults_in_lockstep(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -8,6 +8,7 @@ are measured on their own and count in their parent too.
 from __future__ import annotations
 
 import ast
+import functools
 from collections.abc import Iterator
 
 from helpers.paths import ROOT
@@ -31,6 +32,7 @@ def _functions(tree: ast.AST, prefix: str = "") -> Iterator[tuple[str, int]]:
             yield from _functions(node, prefix)
 
 
+@functools.cache
 def _measured() -> dict[tuple[str, str], int]:
     lengths: dict[tuple[str, str], int] = {}
     for folder in FOLDERS:

@@ -160,6 +160,7 @@ def test_importing_the_board_driver_loads_nothing_of_the_application_nor_a_trans
     assert "serial" not in loaded and "can" not in loaded, "transports load only when opened"
 
 
+@pytest.mark.slow  # a fresh interpreter
 def test_importing_the_emulated_board_loads_nothing_of_the_application() -> None:
     loaded = _fresh_modules("amr_hil_firmware_sim.lockstep")
     app = sorted(m for m in loaded if m == "amr_hil" or m.startswith("amr_hil."))

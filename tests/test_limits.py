@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, given
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from amr_hil.config import LimitsConfig
@@ -141,6 +141,7 @@ def test_every_limit_holds_for_any_command(
 
 
 @given(st.floats(-3, 3), st.floats(-20, 20), st.floats(-1, 1), st.floats(-5, 5))
+@settings(max_examples=100)  # in every profile: with fewer, assume() trips the filter health check
 def test_curvature_kept_and_scale_maximal_when_feasible(
     v: float, omega: float, pv: float, pomega: float
 ) -> None:

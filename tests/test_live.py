@@ -309,6 +309,7 @@ def test_a_late_subscriber_gets_the_last_message_then_the_stream(server: Foxglov
         assert _message_data(ws.recv(timeout=5))[1:] == (50_000_000, b'{"next": 1}')
 
 
+@pytest.mark.realtime  # a stalled viewer on a real socket
 def test_stats_count_a_slow_viewers_losses_on_the_live_channel() -> None:
     srv = FoxgloveServer("127.0.0.1", 0, viewer_queue=10).start()
     try:

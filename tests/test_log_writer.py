@@ -322,6 +322,7 @@ def test_a_file_in_the_way_of_the_folder_is_named_as_not_a_directory(tmp_path: P
         assert "\n" not in str(caught.value)
 
 
+@pytest.mark.slow  # a fresh interpreter
 def test_a_disk_full_at_the_start_leaves_no_empty_log(tmp_path: Path) -> None:
     # A file-size limit of 0 (RLIMIT_FSIZE) fails the first write as a full disk would.
     file = tmp_path / "full.mcap"

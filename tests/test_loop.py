@@ -105,6 +105,7 @@ def test_the_drivers_classification_picks_the_stop() -> None:
     assert reading_fault(EncoderReading(0, 0, 0, 0, 0, 0x04), SETTINGS) is None
 
 
+@pytest.mark.slow  # the whole 3.2 path
 def test_missed_cycles_keep_the_command_and_lose_no_odometry() -> None:
     board = FakeBoardPort(CONFIG)
     board.missed_s = (5.0, 5.08)  # 8 cycles of a lossy link, shorter than board.link_loss_s
@@ -127,6 +128,7 @@ def test_missed_cycles_keep_the_command_and_lose_no_odometry() -> None:
     assert math.hypot(odo.x_m - truth.x_m, odo.y_m - truth.y_m) < 1e-3
 
 
+@pytest.mark.slow  # the whole 3.2 path
 def test_completes_the_path_then_motor_off() -> None:
     board = FakeBoardPort(CONFIG)
     result, log = _run(board)

@@ -17,16 +17,20 @@ import pytest
 from helpers.golden import GOLDEN_FILE, GOLDEN_RUNS, record
 
 GOLDEN = json.loads(GOLDEN_FILE.read_text(encoding="utf-8"))
+FAST_RUN = "sim paper_3_2"
 
 
 def test_the_golden_file_has_every_run() -> None:
     assert set(GOLDEN) == set(GOLDEN_RUNS)
+    assert FAST_RUN in GOLDEN_RUNS
 
 
 @pytest.mark.parametrize(
     "name",
     [
-        pytest.param(name, marks=pytest.mark.slow) if name.startswith("lockstep") else name
+        # make test-fast keeps one run (the paper's 3.2 path in sim); every other is a whole
+        # path run, the lockstep ones through the emulator
+        name if name == FAST_RUN else pytest.param(name, marks=pytest.mark.slow)
         for name in sorted(GOLDEN_RUNS)
     ],
 )

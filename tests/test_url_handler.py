@@ -18,6 +18,7 @@ def _python(code: str) -> str:
     return done.stdout.strip()
 
 
+@pytest.mark.slow  # two fresh interpreters
 def test_the_registration_line_is_all_a_fresh_python_needs() -> None:
     probe = (
         "import serial\n"

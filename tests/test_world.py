@@ -162,6 +162,7 @@ def run_scenario(config: Config) -> list[tuple[int, int]]:
     return readings
 
 
+@pytest.mark.slow  # five runs on the reference models (encoder noise)
 def test_same_commands_give_bit_identical_encoder_readings() -> None:
     assert run_scenario(CONFIG) == run_scenario(CONFIG)
     noisy = dataclasses.replace(CONFIG, emulator=EmulatorConfig(encoder_noise_counts=1.5, seed=3))
