@@ -49,6 +49,7 @@ def _fresh(code: str) -> str:
     return done.stdout.strip()
 
 
+@pytest.mark.slow  # fresh interpreters
 def test_help_imports_no_command_module_and_nothing_numeric() -> None:
     code = (
         "import contextlib, sys\n"
@@ -68,6 +69,7 @@ def test_help_imports_no_command_module_and_nothing_numeric() -> None:
     ]
 
 
+@pytest.mark.slow  # fresh interpreters
 def test_a_command_help_imports_that_command_module_only() -> None:
     code = (
         "import contextlib, sys\n"
@@ -88,6 +90,7 @@ def test_importing_amr_hil_leaves_the_environment_alone() -> None:
     assert _fresh(code) == "None"
 
 
+@pytest.mark.slow  # fresh interpreters
 def test_commands_on_the_emulated_board_get_one_blas_thread() -> None:
     code = (
         "import contextlib, os\n"
