@@ -27,8 +27,10 @@ test: install firmware-host
 
 # The inner loop: everything but the real-time (subprocess, pty) and slow tests, with fewer
 # hypothesis examples per property (profile amr-hil-fast, tests/conftest.py).
+# The inner loop: bytecode is cached (an environment with PYTHONDONTWRITEBYTECODE=1 recompiles
+# the tests and the package on every run, 2-3 s of collection).
 test-fast: install firmware-host
-	$(BIN)/python -m pytest -m "not realtime and not slow" --hypothesis-profile=amr-hil-fast
+	env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest -m "not realtime and not slow" --hypothesis-profile=amr-hil-fast
 
 # The ATmega2560 board firmware (firmware/ports/avr, docs/firmware.md): avr-gcc -Os, fails past
 # 16 KB of flash or 1 KB of static RAM; needs the Debian packages gcc-avr and avr-libc.

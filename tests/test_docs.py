@@ -203,7 +203,8 @@ def test_make_run_and_make_test_do_what_the_readme_says() -> None:
     assert recipes["run"] == ["$(BIN)/amr-hil run"]
     assert recipes["test"] == ["$(BIN)/ruff check .", "$(BIN)/python -m pytest"]
     assert recipes["test-fast"] == [  # README: the tests but those marked realtime or slow
-        '$(BIN)/python -m pytest -m "not realtime and not slow" --hypothesis-profile=amr-hil-fast'
+        "env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest "
+        '-m "not realtime and not slow" --hypothesis-profile=amr-hil-fast'
     ]
     # The C firmware's host library is built before the tests (README: make test).
     assert re.search(r"^test:.*\bfirmware-host\b", _text("Makefile"), flags=re.M)
