@@ -49,3 +49,13 @@ def board_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     file = tmp_path_factory.mktemp("board") / "board.mcap"
     board_log(file)
     return file
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """Move everything collection made (modules, test items) out of the garbage collector's
+    sight: each full collection otherwise walks it again, and the allocation-heavy tests (chip
+    models, hypothesis) trigger hundreds. make test-fast: 51 -> 34 s wall at load 2."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
