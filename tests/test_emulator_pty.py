@@ -50,8 +50,9 @@ from amr_hil_firmware_sim.pty_server import (
 pytestmark = pytest.mark.realtime
 
 # The real-time emulator shares two cores with the test: a scheduler stall longer than the
-# default 0.2 s watchdog would stop the wheels in a test that is not about the watchdog.
-STALL_TOLERANT = Config(board=BoardConfig(watchdog_s=1.0))
+# default 0.2 s watchdog would stop the wheels, and one longer than the default reply timeouts
+# would lose the link, in a test that is about neither.
+STALL_TOLERANT = Config(board=BoardConfig(watchdog_s=1.0, link_loss_s=0.8, reply_timeout_s=0.2))
 
 
 @pytest.fixture
