@@ -36,7 +36,7 @@ loop, the simulation) holds or ramps on from ``wheels`` of that step.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from amr_hil.config import Config
 from amr_hil.controller import PostureError, approach_speed, steer
@@ -50,9 +50,9 @@ from amr_hil.limits import (
     BIND_V,
     BIND_VELOCITY_WORD,
     LimitResult,
-    apply_limits,
     limit_along,
-    ramp_to_stop,
+    ramp_step,
+    scale_limits,
     switch_speed,
 )
 from amr_hil.path import Path
@@ -85,8 +85,9 @@ LATENCY_STEPS = 2
 speed: the step being commanded and one period of command latency on a board (loop.py)."""
 
 
-@dataclass(frozen=True, slots=True)
-class ControlOutput:
+class ControlOutput(NamedTuple):
+    """One step's output (immutable; a NamedTuple as one is built every control step)."""
+
     record: ControllerRecord  # the /controller message
     v_mps: float  # after limits
     omega_radps: float  # after limits
@@ -104,6 +105,8 @@ class MotionController:
         self._tracker = Tracker(path, config.controller, switch_at_closest=lookahead)
         self._limits = config.limits
         self._half_track = config.robot.half_track
+        self._ramp_accel = config.limits.command_accel_mps2
+        self._scale_accel = config.limits.wheel_accel_max
         self._wheels = _STOPPED
         self._lookahead = _Lookahead(path, config, self._tracker) if lookahead else None
 
@@ -122,57 +125,51 @@ class MotionController:
         return self._tracker.done and self._wheels == _STOPPED
 
     def step(self, t_s: float, pose: Pose2D, dt_s: float) -> ControlOutput:
-        """Command for the pose measured at ``t_s`` [s], held for ``dt_s`` [s] (> 0)."""
-        if not math.isfinite(t_s):
-            raise AmrHilError(f"controller: time is not finite: t = {t_s!r} s")
-        if not (
-            math.isfinite(pose.x_m) and math.isfinite(pose.y_m) and math.isfinite(pose.theta_rad)
-        ):
+        """Command for the pose measured at ``t_s`` [s], held for ``dt_s`` [s] (> 0).
+
+        The inputs are checked here, once (AmrHilError: a time, pose or period that is not
+        finite, dt_s <= 0), and the output before it leaves; the tracker and the limits
+        behind this edge check nothing again."""
+        finite = math.isfinite
+        if not (finite(t_s) and dt_s > 0.0 and finite(dt_s)):
+            raise AmrHilError(
+                f"controller: time and dt_s must be finite, dt_s > 0: t = {t_s!r} s, "
+                f"dt_s = {dt_s!r} s"
+            )
+        if not (finite(pose.x_m) and finite(pose.y_m) and finite(pose.theta_rad)):
             raise AmrHilError(f"controller: pose is not finite at t = {t_s!r} s: {pose}")
         cmd = self._tracker.step(t_s, pose)
-        err = cmd.error
         lookahead = self._lookahead
         if cmd.done:
-            lim = ramp_to_stop(self._wheels, dt_s, self._limits, self._half_track)
+            lim = ramp_step(self._wheels, self._ramp_accel * dt_s, self._half_track)
         elif lookahead is not None:
-            if not (dt_s > 0.0 and math.isfinite(dt_s)):
-                raise AmrHilError(f"controller: dt_s must be a finite time > 0, got {dt_s!r}")
             lim = lookahead.step(pose, cmd, self._wheels, dt_s)
         else:
-            lim = apply_limits(
-                cmd.v_mps, cmd.omega_radps, self._wheels, dt_s, self._limits, self._half_track
+            lim = scale_limits(
+                cmd.v_mps, cmd.omega_radps, self._wheels, self._scale_accel * dt_s,
+                self._limits, self._half_track,
+            )  # fmt: skip
+        wheels = lim.wheels
+        if not (finite(wheels.left_mps) and finite(wheels.right_mps)):
+            raise AmrHilError(
+                f"controller: command not finite at t = {t_s!r} s: v {cmd.v_mps!r} m/s, "
+                f"omega {cmd.omega_radps!r} rad/s from the pose {pose}"
             )
-        self._wheels = lim.wheels
+        self._wheels = wheels
         if lookahead is not None:
             lookahead.v_out = lim.v_mps
             self._tracker.note_applied(lim.v_mps, braking=lookahead.braking)
+        err = cmd.error
         record = ControllerRecord(
-            t=t_s,
-            xe=err.xe_m,
-            ye=err.ye_m,
-            theta_e=err.theta_e_rad,
-            a=err.a_m,
-            alpha=err.alpha_rad,
-            b1=err.b1,
-            b2=err.b2,
-            v=lim.v_mps,
-            omega=lim.omega_radps,
-            target=cmd.target,
-            v_ref=cmd.v_mps,
-            omega_ref=cmd.omega_radps,
-            scale=lim.scale,
-            limit=lim.binding,
-            mode=cmd.mode,
-        )
+            t_s, err.xe_m, err.ye_m, err.theta_e_rad, err.a_m, err.alpha_rad, err.b1, err.b2,
+            lim.v_mps, lim.omega_radps, cmd.target, cmd.v_mps, cmd.omega_radps, lim.scale,
+            lim.binding, cmd.mode,
+        )  # fmt: skip
+        done = cmd.done
         return ControlOutput(
-            record,
-            lim.v_mps,
-            lim.omega_radps,
-            lim.wheels,
-            cmd.done,
-            lim.curvature_kept,
-            cmd.done and lim.wheels == _STOPPED,
-        )
+            record, lim.v_mps, lim.omega_radps, wheels, done, lim.curvature_kept,
+            done and wheels == _STOPPED,
+        )  # fmt: skip
 
 
 class _Lookahead:
@@ -184,6 +181,8 @@ class _Lookahead:
         self._motions = path.motions
         self._last = len(path.motions) - 1
         self._limits = config.limits
+        self._v_max = config.limits.v_max
+        self._omega_max = config.limits.omega_max
         self._cr = config.robot.half_track
         self._delta = config.controller.delta
         self._b1_min = config.controller.b1_min
@@ -210,64 +209,12 @@ class _Lookahead:
         self, pose: Pose2D, cmd: TrackerCommand, previous: WheelSpeeds, dt_s: float
     ) -> LimitResult:
         err = cmd.error
-        v = cmd.v_mps
-        omega = cmd.omega_radps
-        target = cmd.target
-        mode = cmd.mode
-        limits = self._limits
-        cr = self._cr
-        binding = BIND_NONE
-        a = err.a_m
-        if self._motions[target].v_mps == 0.0:
-            floor = self._approach(err, v, target, mode, dt_s)
-            if floor > abs(v):
-                v = self._approach_sign(err.b1) * floor
-                binding = BIND_APPROACH
-        if abs(v) > limits.v_max:
-            v = math.copysign(limits.v_max, v)
-            binding = BIND_V
-        if binding is not BIND_NONE:
-            omega = steer(err, v, self._delta)
-        if v != 0.0 and a > 0.0:
-            # Reversal: b1 swept through 0 by turning against C (see docs/control.md).
-            sin_psi = -0.5 * err.b2a
-            turn = -sin_psi * (omega + err.b2a / a * v)
-            if turn != 0.0:
-                left_s = abs(err.b1 / turn) - LATENCY_STEPS * dt_s
-                reverse = BRAKE_FRACTION * self._accel * (left_s if left_s > 0.0 else 0.0)
-                if abs(v) > reverse:
-                    v = math.copysign(reverse, v)
-                    omega = steer(err, v, self._delta)
-                    binding = BIND_REVERSAL
-        if abs(omega) > limits.omega_max:
-            omega = math.copysign(limits.omega_max, omega)
-            binding = BIND_OMEGA
-        if v != 0.0:
-            self._direction = 1.0 if v > 0.0 else -1.0
+        v, omega, binding = self._shape(err, cmd, dt_s)
         step = self._accel * dt_s
-        left, right = v - omega * cr, v + omega * cr
-        scale_cap = math.inf
-        self.braking = False
-        if v != 0.0 and target < self._last:
-            switch_cap = self._switch_cap(pose, cmd, v, omega, step, dt_s)
-            self.braking = switch_cap < abs(v)  # held down for the next switch
-            scale_cap = switch_cap / abs(v)
-        size = math.hypot(left, right)
-        if size > 0.0:
-            turn_rate = self._turn_rate(left / size, right / size, target, mode, previous)
-            if turn_rate > 0.0:
-                scale_cap = min(scale_cap, math.sqrt(TURN_FRACTION * step / turn_rate) / size)
-        else:
-            self._ray = None
-        # omega of (19) changes at delta^2 |alpha| (alpha' = -delta alpha); a clamped omega
-        # starts to change at delta (omega_max + |b2 v|) when it lets go; a wheel sees Cr times
-        # it, times s^2 at scale s (the law's rates scale with the speed driven).
-        delta = self._delta
-        demand = delta * min(delta * abs(err.alpha_rad), limits.omega_max + abs(err.b2 * v))
-        if demand > 0.0:
-            scale_cap = min(scale_cap, math.sqrt(TURN_FRACTION * self._accel / (demand * cr)))
+        cr = self._cr
+        scale_cap = self._scale_cap(pose, cmd, v, omega, step, dt_s, previous)
         lim = limit_along(
-            v, omega, previous, step, scale_cap, limits, cr,
+            v, omega, previous, step, scale_cap, self._limits, cr,
             self._change_left, self._change_right, JERK_FRACTION * step,
         )  # fmt: skip
         wheels = lim.wheels
@@ -289,6 +236,76 @@ class _Lookahead:
         if lim.binding is not BIND_NONE or binding is BIND_NONE:
             return lim
         return LimitResult(lim.v_mps, lim.omega_radps, wheels, lim.scale, binding, True)
+
+    def _shape(
+        self, err: PostureError, cmd: TrackerCommand, dt_s: float
+    ) -> tuple[float, float, str]:
+        """The tracker's (v, omega) shaped along eq. (19): the approach speed, v_max, the
+        reversal's braking, omega_max (module docstring); with the bound that acted last."""
+        v = cmd.v_mps
+        omega = cmd.omega_radps
+        target = cmd.target
+        binding = BIND_NONE
+        a = err.a_m
+        if self._motions[target].v_mps == 0.0:
+            floor = self._approach(err, v, target, cmd.mode, dt_s)
+            if floor > abs(v):
+                v = self._approach_sign(err.b1) * floor
+                binding = BIND_APPROACH
+        if abs(v) > self._v_max:
+            v = math.copysign(self._v_max, v)
+            binding = BIND_V
+        if binding is not BIND_NONE:
+            omega = steer(err, v, self._delta)
+        if v != 0.0 and a > 0.0:
+            # Reversal: b1 swept through 0 by turning against C (see docs/control.md).
+            sin_psi = -0.5 * err.b2a
+            turn = -sin_psi * (omega + err.b2a / a * v)
+            if turn != 0.0:
+                left_s = abs(err.b1 / turn) - LATENCY_STEPS * dt_s
+                reverse = BRAKE_FRACTION * self._accel * (left_s if left_s > 0.0 else 0.0)
+                if abs(v) > reverse:
+                    v = math.copysign(reverse, v)
+                    omega = steer(err, v, self._delta)
+                    binding = BIND_REVERSAL
+        if abs(omega) > self._omega_max:
+            omega = math.copysign(self._omega_max, omega)
+            binding = BIND_OMEGA
+        if v != 0.0:
+            self._direction = 1.0 if v > 0.0 else -1.0
+        return v, omega, binding
+
+    def _scale_cap(
+        self, pose: Pose2D, cmd: TrackerCommand, v: float, omega: float, step: float,
+        dt_s: float, previous: WheelSpeeds,
+    ) -> float:  # fmt: skip
+        """The look-ahead's bound on the scale s of (v, omega): the switch cap, the ray's turn
+        and omega's rate of change within the wheels' acceleration (inf: none)."""
+        cr = self._cr
+        target = cmd.target
+        left, right = v - omega * cr, v + omega * cr
+        scale_cap = math.inf
+        self.braking = False
+        if v != 0.0 and target < self._last:
+            switch_cap = self._switch_cap(pose, cmd, v, omega, step, dt_s)
+            self.braking = switch_cap < abs(v)  # held down for the next switch
+            scale_cap = switch_cap / abs(v)
+        size = math.hypot(left, right)
+        if size > 0.0:
+            turn_rate = self._turn_rate(left / size, right / size, target, cmd.mode, previous)
+            if turn_rate > 0.0:
+                scale_cap = min(scale_cap, math.sqrt(TURN_FRACTION * step / turn_rate) / size)
+        else:
+            self._ray = None
+        # omega of (19) changes at delta^2 |alpha| (alpha' = -delta alpha); a clamped omega
+        # starts to change at delta (omega_max + |b2 v|) when it lets go; a wheel sees Cr times
+        # it, times s^2 at scale s (the law's rates scale with the speed driven).
+        err = cmd.error
+        delta = self._delta
+        demand = delta * min(delta * abs(err.alpha_rad), self._omega_max + abs(err.b2 * v))
+        if demand > 0.0:
+            scale_cap = min(scale_cap, math.sqrt(TURN_FRACTION * self._accel / (demand * cr)))
+        return scale_cap
 
     def _approach(self, err: PostureError, v: float, target: int, mode: str, dt_s: float) -> float:
         """The approach speed on the way to a stop motion (controller.approach_speed), capped

@@ -64,6 +64,7 @@ class LimitResult(NamedTuple):
 
 
 _STOPPED = WheelSpeeds(0.0, 0.0)
+_RAMP_DONE = LimitResult(0.0, 0.0, _STOPPED, 1.0, BIND_NONE, True)
 
 
 def _clamp(x: float, lo: float, hi: float) -> float:
@@ -82,11 +83,18 @@ def ramp_to_stop(
 
     ``scale`` is the factor applied to ``previous`` while the limit holds the wheels above zero
     (``binding`` BIND_WHEEL_ACCEL); once they are zero, scale 1 and BIND_NONE (nothing limits).
+    AmrHilError for a dt_s that is not a finite time > 0.
     """
     _check_dt("ramp_to_stop", dt_s)
-    wheels, scale = scale_towards_stop(previous, limits.command_accel_mps2 * dt_s)
+    return ramp_step(previous, limits.command_accel_mps2 * dt_s, half_track_m)
+
+
+def ramp_step(previous: WheelSpeeds, step_mps: float, half_track_m: float) -> LimitResult:
+    """``ramp_to_stop`` with the step [m/s] given and nothing checked (its caller did:
+    ``MotionController.step`` validates its inputs once)."""
+    wheels, scale = scale_towards_stop(previous, step_mps)
     if wheels == _STOPPED:
-        return LimitResult(0.0, 0.0, _STOPPED, 1.0, BIND_NONE, True)
+        return _RAMP_DONE
     v, omega = wheels_to_body(wheels, half_track_m)
     return LimitResult(v, omega, wheels, scale, BIND_WHEEL_ACCEL, True)
 
@@ -111,7 +119,8 @@ def apply_limits(
     limits: LimitsConfig,
     half_track_m: float,
 ) -> LimitResult:
-    """Scale (v, omega) under the limits of ``limits``; ``previous`` are the last wheel commands."""
+    """Scale (v, omega) under the limits of ``limits``; ``previous`` are the last wheel commands.
+    AmrHilError for a dt_s that is not a finite time > 0 or a command that is not finite."""
     _check_dt("apply_limits", dt_s)
     finite = math.isfinite
     if not (
@@ -124,6 +133,21 @@ def apply_limits(
             f"apply_limits: command not finite: v {v_mps!r} m/s, omega {omega_radps!r} rad/s, "
             f"previous wheels {previous}"
         )
+    return scale_limits(
+        v_mps, omega_radps, previous, limits.wheel_accel_max * dt_s, limits, half_track_m
+    )
+
+
+def scale_limits(
+    v_mps: float,
+    omega_radps: float,
+    previous: WheelSpeeds,
+    step_mps: float,
+    limits: LimitsConfig,
+    half_track_m: float,
+) -> LimitResult:
+    """``apply_limits`` with the largest change of a wheel this step [m/s] given and nothing
+    checked (its caller did: ``MotionController.step`` validates its inputs once)."""
     left = v_mps - omega_radps * half_track_m
     right = v_mps + omega_radps * half_track_m
 
@@ -140,7 +164,7 @@ def apply_limits(
         scale = limits.wheel_speed_max / wheel_max
         binding = BIND_WHEEL_SPEED
 
-    step = limits.wheel_accel_max * dt_s
+    step = step_mps
     lo, hi = 0.0, scale
     feasible = True
     for w, p in ((left, previous.left_mps), (right, previous.right_mps)):
@@ -252,23 +276,9 @@ def limit_along(
             feasible = False
     if feasible and lo <= hi * (1.0 + _SLACK) + _SLACK:
         if jerk_mps < math.inf:
-            # Where it can, each wheel's change stays within jerk_mps of its last change (the
-            # servo follows a gradual change of acceleration without overshoot). It may hold s
-            # above a soft cap for a step or two, never above the command itself (s = 1)
-            # unless the acceleration bound needs it.
-            jlo, jhi = lo, hi
-            cl, cr = pl + last_left_mps, pr + last_right_mps  # the same change again
-            if left != 0.0:
-                jlo, jhi = _narrow(jlo, jhi, left, cl, jerk_mps)
-            if right != 0.0:
-                jlo, jhi = _narrow(jlo, jhi, right, cr, jerk_mps)
-            top = lo if lo > 1.0 else 1.0
-            if jlo <= jhi and jlo <= top:
-                lo, hi = jlo, (jhi if jhi < top else top)
-            elif hi > lo:
-                # The two wheels' bands miss each other on the ray (its direction changed, at
-                # a switch): the s whose larger change of acceleration is least, for a step.
-                lo = hi = _least_worst(left, right, cl, cr, lo, hi if hi < top else top)
+            lo, hi = _jerk_band(
+                lo, hi, left, right, pl + last_left_mps, pr + last_right_mps, jerk_mps
+            )
         if scale > hi:
             scale = hi
             binding = BIND_WHEEL_ACCEL
@@ -287,6 +297,29 @@ def limit_along(
     wheels = _nearest_in_box(left * end, right * end, pl, pr, step_mps, limits, half_track_m)
     v, omega = wheels_to_body(wheels, half_track_m)
     return LimitResult(v, omega, wheels, end, BIND_ACCEL_INFEASIBLE, False)
+
+
+def _jerk_band(
+    lo: float, hi: float, left: float, right: float, cl: float, cr: float, jerk_mps: float
+) -> tuple[float, float]:
+    """[lo, hi] narrowed so that each wheel's change stays within ``jerk_mps`` of its last
+    change, the wheel at ``cl``, ``cr`` (the same change again): the servo follows a gradual
+    change of acceleration without overshoot. It may hold s above a soft cap for a step or two,
+    never above the command itself (s = 1) unless the acceleration bound needs it."""
+    jlo, jhi = lo, hi
+    if left != 0.0:
+        jlo, jhi = _narrow(jlo, jhi, left, cl, jerk_mps)
+    if right != 0.0:
+        jlo, jhi = _narrow(jlo, jhi, right, cr, jerk_mps)
+    top = lo if lo > 1.0 else 1.0
+    if jlo <= jhi and jlo <= top:
+        return jlo, (jhi if jhi < top else top)
+    if hi > lo:
+        # The two wheels' bands miss each other on the ray (its direction changed, at a
+        # switch): the s whose larger change of acceleration is least, for a step.
+        s = _least_worst(left, right, cl, cr, lo, hi if hi < top else top)
+        return s, s
+    return lo, hi
 
 
 def _least_worst(wl: float, wr: float, cl: float, cr: float, lo: float, hi: float) -> float:

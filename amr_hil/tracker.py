@@ -30,7 +30,6 @@ paper's m = 2). Each step:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from amr_hil.config import ControllerConfig
@@ -50,8 +49,7 @@ MODE_FINAL = "final"  # stop motion (v_m = 0), regulator after the profile
 MODE_DONE = "done"  # last motion reached, v = omega = 0
 
 
-@dataclass(frozen=True, slots=True)
-class ControllerRecord:
+class ControllerRecord(NamedTuple):
     """The /controller log message of one control step (units: s, m, rad, m/s, rad/s).
 
     ``v`` and ``omega`` are the commands actually sent (after limits); ``v_ref``, ``omega_ref``
@@ -61,6 +59,10 @@ class ControllerRecord:
     path file; ``mode`` one of 'regulator', 'profile', 'final', 'done' (see the module doc).
     In mode 'done' the reference is v_ref = omega_ref = 0 and ``v``, ``omega`` are the stop ramp
     of control.py (limit 'wheel_accel_max' while the ramp is under way).
+
+    A NamedTuple (immutable) rather than a frozen dataclass: one is built every control step,
+    and its 16 fields cost 3 us as a frozen dataclass, 0.4 us as a NamedTuple
+    (bench/controller.py).
     """
 
     t: float

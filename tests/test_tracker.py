@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import math
 
@@ -197,8 +196,8 @@ def test_applied_v_obeys_wheel_acceleration_everywhere() -> None:
 
 def test_record_message_has_every_field() -> None:
     record = _sim_3_2([]).records[5]
-    assert record.to_message() == dataclasses.asdict(record)
-    assert list(record.to_message()) == [f.name for f in dataclasses.fields(record)]
+    assert record.to_message() == record._asdict()
+    assert list(record.to_message()) == list(record._fields)
 
 
 def test_limits_reported_in_the_record_in_scale_mode() -> None:
