@@ -510,37 +510,67 @@ def event_level(message: Mapping[str, Any]) -> str:
     return "INFO"
 
 
+_COMPACT_JSON = json.JSONEncoder(separators=(",", ":"))
+"""What ``json.dumps(message, separators=(",", ":"))`` uses, made once: dumps builds an encoder
+per call with these arguments (about 1 us of a 3-6 us record, bench/loop.py)."""
+_LEVELS = {name: Log.Level.Value(name) for name in ("INFO", "WARNING", "ERROR")}
+
+
 def _fill_pose(out: Any, pose: Mapping[str, Any]) -> None:
     p, q = pose["position"], pose["orientation"]
-    out.position.x, out.position.y, out.position.z = p["x"], p["y"], p["z"]
-    out.orientation.x, out.orientation.y = q["x"], q["y"]
-    out.orientation.z, out.orientation.w = q["z"], q["w"]
+    position, orientation = out.position, out.orientation
+    position.x, position.y, position.z = p["x"], p["y"], p["z"]
+    orientation.x, orientation.y = q["x"], q["y"]
+    orientation.z, orientation.w = q["z"], q["w"]
 
 
 def _fill_stamp(out: Any, stamp: Mapping[str, int]) -> None:
     out.seconds, out.nanos = stamp["sec"], stamp["nsec"]
 
 
+def _encode_pose(log_time_ns: int, message: Mapping[str, Any]) -> bytes:
+    pose = PoseInFrame(frame_id=message["frame_id"])
+    _fill_stamp(pose.timestamp, message["timestamp"])
+    _fill_pose(pose.pose, message["pose"])
+    return pose.SerializeToString()
+
+
+def _encode_event(log_time_ns: int, message: Mapping[str, Any]) -> bytes:
+    log = Log(level=_LEVELS[event_level(message)], message=event_text(message), name=LOG_NAME)
+    log.timestamp.FromNanoseconds(log_time_ns)
+    return log.SerializeToString()
+
+
+def _encode_path(log_time_ns: int, message: Mapping[str, Any]) -> bytes:
+    poses = PosesInFrame(frame_id=message["frame_id"])
+    _fill_stamp(poses.timestamp, message["timestamp"])
+    for item in message["poses"]:
+        _fill_pose(poses.poses.add(), item)
+    return poses.SerializeToString()
+
+
+def _encode_json(log_time_ns: int, message: Mapping[str, Any]) -> bytes:
+    return _COMPACT_JSON.encode(message).encode()
+
+
+_ENCODERS: dict[str, Callable[[int, Mapping[str, Any]], bytes]] = {
+    TRUTH: _encode_pose,
+    ODOM: _encode_pose,
+    EVENTS: _encode_event,
+    PATH: _encode_path,
+}
+
+
+def encoder(topic: str) -> Callable[[int, Mapping[str, Any]], bytes]:
+    """``encode`` for one topic: ``(log_time_ns, message) -> bytes`` (the writer looks it up once
+    per channel)."""
+    return _ENCODERS.get(topic, _encode_json)
+
+
 def encode(topic: str, log_time_ns: int, message: Mapping[str, Any]) -> bytes:
     """The bytes of ``message`` on ``topic`` (protobuf or compact JSON); ``TypeError`` /
     ``ValueError`` / ``KeyError`` when it is not of the topic's shape."""
-    if topic in (TRUTH, ODOM):
-        pose = PoseInFrame(frame_id=message["frame_id"])
-        _fill_stamp(pose.timestamp, message["timestamp"])
-        _fill_pose(pose.pose, message["pose"])
-        return bytes(pose.SerializeToString())
-    if topic == EVENTS:
-        level = Log.Level.Value(event_level(message))
-        log = Log(level=level, message=event_text(message), name=LOG_NAME)
-        log.timestamp.FromNanoseconds(log_time_ns)
-        return bytes(log.SerializeToString())
-    if topic == PATH:
-        poses = PosesInFrame(frame_id=message["frame_id"])
-        _fill_stamp(poses.timestamp, message["timestamp"])
-        for item in message["poses"]:
-            _fill_pose(poses.poses.add(), item)
-        return bytes(poses.SerializeToString())
-    return json.dumps(message, separators=(",", ":")).encode()
+    return _ENCODERS.get(topic, _encode_json)(log_time_ns, message)
 
 
 def _pose_dict(pose: Pose) -> dict[str, Any]:

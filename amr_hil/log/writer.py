@@ -34,7 +34,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import IO, Any, Protocol
 
@@ -78,6 +78,17 @@ def path_metadata(path: _ToDict) -> dict[str, str]:
     """The ``path`` metadata record: the whole path as ``json``, and its source file."""
     data = dict(path.to_dict())
     return {"json": _json(data), "source": str(data.get("source", ""))}
+
+
+class _Channel:
+    """A registered channel: its id, its topic's encoder and the next sequence number."""
+
+    __slots__ = ("channel_id", "encode", "sequence")
+
+    def __init__(self, channel_id: int, encode: Callable[[int, Mapping[str, Any]], bytes]) -> None:
+        self.channel_id = channel_id
+        self.encode = encode
+        self.sequence = 0
 
 
 class LogTee(Protocol):
@@ -137,8 +148,7 @@ class RunLogWriter:
         self._origin_set = False
         self._origin_ns = 0
         self._error: BaseException | None = None
-        self._channels: dict[str, int] = {}
-        self._sequence: dict[str, int] = {}
+        self._channels: dict[str, _Channel] = {}
         _check_parents(self.file)
         existed = self.file.exists()
         try:
@@ -251,9 +261,9 @@ class RunLogWriter:
             return
         self._pending.append(item)
 
-    def _channel(self, topic: str) -> int:
-        channel_id = self._channels.get(topic)
-        if channel_id is None:
+    def _channel(self, topic: str) -> _Channel:
+        channel = self._channels.get(topic)
+        if channel is None:
             spec = ChannelInfo.of(topic)
             schema_id = self._mcap.register_schema(
                 name=spec.schema_name, encoding=spec.schema_encoding, data=spec.schema_data
@@ -264,33 +274,27 @@ class RunLogWriter:
                 schema_id=schema_id,
                 metadata={topics.SCHEMA_VERSION_KEY: topics.SCHEMA_VERSION},
             )
-            self._channels[topic] = channel_id
-            self._sequence[topic] = 0
+            channel = self._channels[topic] = _Channel(channel_id, topics.encoder(topic))
             if self._tee is not None:
                 self._tee.channel(spec)
-        return channel_id
+        return channel
 
     def _write_one(self, item: tuple[str | None, int, Mapping[str, Any]]) -> None:
         topic, log_time_ns, message = item
         if topic is None:
             self._mcap.add_metadata(topics.META_CLOCK, {"start_unix_ns": str(log_time_ns)})
             return
+        channel = self._channels.get(topic) or self._channel(topic)
         try:
-            data = topics.encode(topic, log_time_ns, message)
+            data = channel.encode(log_time_ns, message)
         except (TypeError, ValueError, KeyError, AttributeError) as err:
             raise LogError(f"{topic} message cannot be encoded: {err!r}") from None
-        channel_id = self._channel(topic)
-        sequence = self._sequence[topic]
-        self._sequence[topic] = sequence + 1
-        self._mcap.add_message(
-            channel_id=channel_id,
-            log_time=log_time_ns,
-            data=data,
-            publish_time=log_time_ns,
-            sequence=sequence,
-        )
+        sequence = channel.sequence
+        channel.sequence = sequence + 1
+        self._mcap.add_message(channel.channel_id, log_time_ns, data, log_time_ns, sequence)
         self._written += 1
-        self._last_time_ns = max(self._last_time_ns, log_time_ns)
+        if log_time_ns > self._last_time_ns:
+            self._last_time_ns = log_time_ns
         if self._tee is not None:
             self._tee.message(topic, log_time_ns, data)
 
