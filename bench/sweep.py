@@ -2,7 +2,7 @@
 2-worker Dask LocalCluster, and the scaling from 1 to 2 workers.
 
 Each run is ``amr_hil.campaign.runner.run_one`` (lockstep run + figures from its log) of the
-section 3.1 path (10 s of robot time) with the default config. Every executor is warmed up
+section 3.1 path with the default config (to its end: about 3.9 s of robot time). Every executor is warmed up
 first (each worker runs one run untimed: imports, first log), then ``--runs`` runs are timed
 from the first submission to the last result. The three executors take turns ``--repeat``
 times and the best rate of each is printed (the machine is shared: others' load only ever
@@ -14,9 +14,14 @@ Run: ``.venv/bin/python bench/sweep.py [--runs 8] [--repeat 3]``
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from concurrent.futures import Executor, wait
 from pathlib import Path
+
+# One OpenBLAS thread, as `amr-hil sweep` sets (amr_hil.cli.SINGLE_BLAS_THREAD), before numpy
+# loads; the workers inherit it.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from machine import reference_line
 
@@ -49,7 +54,7 @@ def main() -> None:
     args = parser.parse_args()
     print(reference_line())
     print(
-        f"{args.runs} lockstep runs of {PATH.name} (10 s robot time each) per executor, "
+        f"{args.runs} lockstep runs of {PATH.name} (to its end) per executor, "
         f"best of {args.repeat} turns"
     )
     results: dict[str, float] = {}

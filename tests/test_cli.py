@@ -100,6 +100,7 @@ def test_commands_on_the_emulated_board_get_one_blas_thread() -> None:
         "print(os.environ.get('OPENBLAS_NUM_THREADS'))\n"
     )
     assert _fresh(code.format("emulate")) == "1"
+    assert _fresh(code.format("sweep")) == "1"
     assert _fresh(code.format("replay")) == "None"
 
 
