@@ -2,11 +2,15 @@
 
     .venv/bin/python bench/controller.py [--path FILE] [--repeat N]
 
-Prints microseconds per step of (1) controller + tracker (``Tracker.step``: posture error,
+Prints microseconds per step of (0) an independent plain implementation of the tracker, the
+law and the arc integration (``plain_run``: one function per equation, no limits, no record,
+no checks; issue 15's yardstick), (1) controller + tracker (``Tracker.step``: posture error,
 switching, profile, eq. 19; target < 10 us) and (2) the whole ``MotionController.step``
-(tracker + limits + wheel speeds + /controller record), both over the poses of a real run of the
-path, best of ``--repeat`` passes; then the simulation's real-time factor (simulated time /
-wall time, no log).
+(tracker + limits + wheel speeds + /controller record) in each limits mode, each over the poses
+of a real run of the path, best of ``--repeat`` passes taking turns (the machine is shared), and
+(1) and (2) as multiples of (0) (issue 15: within 1.5x); then the simulation's real-time factor
+(simulated time / wall time, no log). The machine-speed reference (bench/machine.py) first and
+last.
 """
 
 from __future__ import annotations
@@ -140,6 +144,37 @@ def _best_us(passes: dict[str, tuple[Callable[[], object], int]], repeat: int) -
     return {name: best[name] / n * 1e6 for name, (_fn, n) in passes.items()}
 
 
+def step_costs(path_file: Path, overrides: list[str], repeat: int) -> dict[str, float]:
+    """Microseconds per step, the passes taking turns: ``plain`` (``plain_run``), ``tracker``
+    (``Tracker.step``), ``lookahead`` and ``scale`` (``MotionController.step`` in each mode),
+    each over the poses of its own run of the path; ``steps``: the poses of the first."""
+    path = load_path(path_file)
+    config = load_config(None, overrides)
+    dt = 1.0 / config.loop.rate_hz
+    passes: dict[str, tuple[Callable[[], object], int]] = {}
+    for mode in ("lookahead", "scale"):
+        mode_config = load_config(None, [*overrides, f"limits.mode={mode}"])
+        poses = _run_poses(path_file, mode_config)
+
+        def step_pass(poses: list[tuple[float, Pose2D]] = poses, cfg: Config = mode_config) -> None:
+            controller = MotionController(path, cfg)
+            for t, pose in poses:
+                controller.step(t, pose, dt)
+
+        passes[mode] = (step_pass, len(poses))
+    poses = _run_poses(path_file, config)
+
+    def tracker_pass() -> None:
+        tracker = Tracker(path, config.controller)
+        for t, pose in poses:
+            tracker.step(t, pose)
+
+    plain_steps = plain_run(path, config, dt, 100_000)
+    passes["plain"] = (lambda: plain_run(path, config, dt, plain_steps), plain_steps)
+    passes["tracker"] = (tracker_pass, len(poses))
+    return {**_best_us(passes, repeat), "steps": float(len(poses))}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--path", type=Path, default=ROOT / "config/paths/paper_3_2.toml")
@@ -150,45 +185,14 @@ def main() -> None:
         action="append",
         default=[],
         metavar="SECTION.KEY=VALUE",
-        help="config override (repeatable), e.g. limits.mode=scale",
+        help="config override (repeatable), e.g. controller.gamma=2.5",
     )
     args = parser.parse_args()
     config = load_config(None, args.overrides)
     path = load_path(args.path)
     dt = 1.0 / config.loop.rate_hz
-    poses = _run_poses(args.path, config)
-    n = len(poses)
-
-    def tracker_pass() -> None:
-        tracker = Tracker(path, config.controller)
-        for t, pose in poses:
-            tracker.step(t, pose)
-
-    def controller_pass() -> None:
-        controller = MotionController(path, config)
-        for t, pose in poses:
-            controller.step(t, pose, dt)
-
-    other = "scale" if config.limits.mode == "lookahead" else "lookahead"
-    other_config = load_config(None, [*args.overrides, f"limits.mode={other}"])
-    other_poses = _run_poses(args.path, other_config)
-
-    def other_pass() -> None:
-        controller = MotionController(path, other_config)
-        for t, pose in other_poses:
-            controller.step(t, pose, dt)
-
-    plain_steps = plain_run(path, config, dt, 100_000)
-    us = _best_us(
-        {
-            "plain": (lambda: plain_run(path, config, dt, plain_steps), plain_steps),
-            "tracker": (tracker_pass, n),
-            "step": (controller_pass, n),
-            "other": (other_pass, len(other_poses)),
-        },
-        args.repeat,
-    )
-    plain_us, tracker_us, step_us, other_us = us["plain"], us["tracker"], us["step"], us["other"]
+    us = step_costs(args.path, args.overrides, args.repeat)
+    plain_us, tracker_us = us["plain"], us["tracker"]
 
     start = time.perf_counter()
     result = simulate(path, config, duration_s=120.0)
@@ -197,19 +201,23 @@ def main() -> None:
 
     print(reference_line())
     print(f"CPython {platform.python_version()} on {platform.machine()}, path {args.path.name}")
-    print(f"{n} steps per pass, best of {args.repeat} (the passes taking turns)")
+    print(f"{us['steps']:.0f} steps per pass, best of {args.repeat} (the passes taking turns)")
     verdict = "ok" if tracker_us < 10.0 else "over the 10 us target"
-    print(f"plain tracker + law + arc integration ({plain_steps} steps): {plain_us:6.2f} us")
-    print(f"controller + tracker step (Tracker.step):          {tracker_us:6.2f} us  ({verdict})")
-    for mode, us in ((config.limits.mode, step_us), (other, other_us)):
+    print(f"plain tracker + law + arc integration:                {plain_us:6.2f} us")
+    print(
+        f"controller + tracker step (Tracker.step):             {tracker_us:6.2f} us = "
+        f"{tracker_us / plain_us:.2f}x the plain implementation ({verdict})"
+    )
+    for mode in ("lookahead", "scale"):
         print(
-            f"full control step (MotionController.step, {mode:>9}): {us:6.2f} us = "
-            f"{us / plain_us:.2f}x the plain implementation (target <= 1.5x)"
+            f"full control step (MotionController.step, {mode:>9}): {us[mode]:6.2f} us = "
+            f"{us[mode] / plain_us:.2f}x the plain implementation (target <= 1.5x)"
         )
     print(
         f"sim: {simulated:.2f} s simulated in {wall * 1e3:.1f} ms wall: "
         f"real-time factor {simulated / wall:.0f}x at {config.loop.rate_hz:g} Hz"
     )
+    print(reference_line())
 
 
 if __name__ == "__main__":

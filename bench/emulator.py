@@ -7,9 +7,11 @@ the world alone (chips + motors + robot, sample by sample) in the compiled loop
 (``firmware_sim/fastworld.py``) and in the Python reference models, then the whole stack the
 loop uses, ``amr_hil_drivers.board.Board`` at 100 Hz over ``amrsim://`` and over the ``amrsim``
 CAN interface, with the modelled link delay. Real-time factor = virtual seconds / CPU seconds
-of this process (wall seconds after it). The machine-speed reference (``bench/machine.py``, a
-fixed pure-Python loop) is printed first and last, so figures from different or busy machines
-can be compared.
+of this process (wall seconds after it). Then the control step (bench/controller.py) and the
+logging overhead (bench/loop.py). The machine-speed reference (``bench/machine.py``, a fixed
+pure-Python loop) is printed first and last, and at the end issue 15's table: each of its
+figures beside the reference measured right after it, so figures from different or busy
+machines can be compared.
 
 Real time: the pty server (``amr_hil_firmware_sim.pty_server``) in a thread, a host cycling at 100
 Hz
@@ -33,7 +35,8 @@ from pathlib import Path
 # One OpenBLAS thread, as `amr-hil run` and `emulate` set (amr_hil.cli.SINGLE_BLAS_THREAD).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from machine import reference_line
+from loop import control_step_line, logging_line
+from machine import Figures, reference_line
 
 from amr_hil.cli import main as amr_hil_main
 from amr_hil.config import Config
@@ -163,29 +166,48 @@ def main() -> None:
     config = Config()
     print(reference_line())
 
+    figures = Figures("issue 15's table")
     robot_s, cpu, wall = run_lockstep_rtf()
     print("amr-hil run --lockstep, section 3.2 path, end to end (MCAP log included):")
     print(
         f"  {robot_s:.2f} s robot time in {cpu:.2f} s CPU ({robot_s / cpu:.1f} x real time), "
         f"{wall:.2f} s wall ({robot_s / wall:.1f} x)"
     )
+    figures.add(
+        "amr-hil run --lockstep, 3.2 path",
+        f"{wall:.2f} s wall for {robot_s:.2f} s of robot time ({robot_s / wall:.1f}x real time; "
+        f"{robot_s / cpu:.1f}x per CPU s); target 100x",
+    )
     print(f"lockstep, two axes with the DME60 model, {args.lockstep_s:g} s virtual each")
     print("  (real-time factor = virtual s / CPU s of this one thread; wall-clock figure after)")
     cpu_rtf, wall_rtf = world_rtf(config, args.lockstep_s)
     print(f"  world alone (chips+motors+robot):  {cpu_rtf:6.1f} x   (wall {wall_rtf:6.1f} x)")
+    figures.add(
+        "bench/emulator.py: world alone (two chips, two motors, robot)",
+        f"{cpu_rtf:.0f}x per CPU s (wall {wall_rtf:.0f}x); target 500x",
+    )
     ref_s = min(args.lockstep_s, 5.0)
     cpu_rtf, wall_rtf = world_rtf(config, ref_s, fast=False)
     print(
         f"  the same in the Python reference:  {cpu_rtf:6.1f} x   (wall {wall_rtf:6.1f} x; "
         f"{ref_s:g} s virtual)"
     )
+    samples = int(1.0 / LOOP_HZ / wheel_units(config).sample_period_s)
     for over_can, label in ((False, "Board over amrsim:// at 100 Hz:   "),
                             (True, "Board over CAN amrsim at 100 Hz:  ")):
         cpu_rtf, wall_rtf, us = board_rtf(config, args.lockstep_s, over_can)
         print(
             f"  {label}{cpu_rtf:6.1f} x   (wall {wall_rtf:6.1f} x; {us:.0f} us CPU per cycle, "
-            "39 samples each)"
+            f"{samples} samples each)"
         )
+        if not over_can:
+            figures.add(
+                "bench/emulator.py: Board over amrsim:// at 100 Hz",
+                f"{cpu_rtf:.1f}x, {us:.0f} us of CPU per 10 ms cycle ({samples} chip samples "
+                "per axis)",
+            )
+    control_step_line(figures)
+    logging_line(figures)
 
     print(f"real time, pty server + Board at 100 Hz over the pty for {args.drift_s:g} s:")
     d = realtime_drift(config, args.drift_s)
@@ -201,6 +223,7 @@ def main() -> None:
         f"{d['host_drift_us']:+.0f} us = {d['host_drift_us'] / d['period_us']:+.2f} samples "
         f"({ppm_host:+.1f} ppm; mean RTT {d['rtt_mean_ms']:.2f} ms)"
     )
+    figures.print()
     print(reference_line())
 
 

@@ -9,9 +9,14 @@
    baud rate): a sweep of rates, each for ``--sweep-s`` seconds; the highest rate with no miss.
 4. Period jitter |period - nominal| p50 / p99 / max at 100 Hz and 500 Hz, ``--jitter-s``
    seconds each (60 by default), over the pty.
-5. Logging overhead per cycle: the same lockstep run with the real ``RunLogWriter`` (threaded,
-   as in real-time runs) and with a sink that drops everything; the difference in host time per
-   cycle.
+5. The control step (bench/controller.py): ``MotionController.step`` and ``Tracker.step`` as
+   multiples of an independent plain implementation of the tracker, law and arc integration.
+6. Logging overhead per cycle: the same lockstep run with the real ``RunLogWriter`` (threaded,
+   as in real-time runs) and with a sink that drops everything, taking turns three times; the
+   difference of the best host times per cycle, and the records per cycle.
+
+Last, the rows of issue 15's table these give, each beside the machine-speed reference taken
+right after it.
 
 The machine-speed reference (``bench/machine.py``, a fixed pure-Python loop) is printed first and
 last.
@@ -38,7 +43,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 # One OpenBLAS thread, as `amr-hil run` and `emulate` set (amr_hil.cli.SINGLE_BLAS_THREAD).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from machine import reference_line  # bench/machine.py: the script's folder is on sys.path
+from controller import step_costs  # bench/controller.py: the script's folder is on sys.path
+from machine import Figures, reference_line
 
 from amr_hil.commands.boards import EmbeddedEmulator
 from amr_hil.commands.run import realtime_tuning
@@ -55,6 +61,7 @@ from amr_hil_drivers.framing import encode_frame
 from amr_hil_drivers.messages import CycleRequest, EncodersReply, reply_frame, request_frame
 from amr_hil_firmware_sim.lockstep import LockstepBoard
 
+ROOT = Path(__file__).resolve().parent.parent
 BAUD = 115_200
 RATES_LOCKSTEP = (100, 200, 250, 300, 350, 400, 500, 1000)
 RATES_PTY = (100, 200, 300, 500, 700, 1000, 1500, 2000)
@@ -103,9 +110,11 @@ def run_loop(board: Any, clock: Clock, config: Any, duration_s: float, log: Any)
 
 def lockstep_run(
     rate_hz: float, duration_s: float, log_file: Path | None
-) -> tuple[LoopResult, float]:
+) -> tuple[LoopResult, float, int]:
+    """A lockstep run of the square; (result, wall s, records written: 0 without a log)."""
     config = load_config(None, [f"loop.rate_hz={rate_hz}", f"board.baudrate={BAUD}"])
     name = f"bench{rate_hz:g}{'log' if log_file else ''}"
+    records = 0
     with LockstepBoard(emulator_settings(config)).register(name) as lockstep:
         board = Board.open_serial(
             f"amrsim://{name}", board_settings(config), clock=LockstepLinkClock(lockstep.clock)
@@ -120,8 +129,66 @@ def lockstep_run(
                     log_file, config=config, path=square_path(), versions={}, threaded=True
                 ) as writer:
                     result = run_loop(board, lockstep.clock, config, duration_s, writer)
+                records = writer.written
             wall = time.perf_counter() - start
-    return result, wall
+    return result, wall, records
+
+
+def logging_overhead(seconds: float = 20.0, repeat: int = 3) -> dict[str, float]:
+    """Host time per cycle of a lockstep run at 100 Hz with the threaded ``RunLogWriter`` and
+    with ``NullSink``, the two taking turns ``repeat`` times (best of each; the machine is
+    shared); ``overhead_us`` their difference, ``records`` the records per cycle."""
+    best_null = best_log = math.inf
+    records = 0.0
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(repeat):
+            result, wall, _ = lockstep_run(100, seconds, None)
+            best_null = min(best_null, wall / result.timing.cycles)
+            result, wall, written = lockstep_run(100, seconds, Path(tmp) / f"bench{i}.mcap")
+            best_log = min(best_log, wall / result.timing.cycles)
+            records = written / result.timing.cycles
+    return {
+        "null_us": best_null * 1e6,
+        "log_us": best_log * 1e6,
+        "overhead_us": (best_log - best_null) * 1e6,
+        "records": records,
+    }
+
+
+def control_step_line(figures: Figures) -> None:
+    """bench/controller.py's figures: MotionController.step (both modes) and Tracker.step as
+    multiples of the plain implementation, on the 3.2 path."""
+    us = step_costs(ROOT / "config" / "paths" / "paper_3_2.toml", [], 5)
+    plain = us["plain"]
+    print(
+        f"Control step on the 3.2 path (bench/controller.py), plain implementation {plain:.2f} us"
+    )
+    for name, key in (("MotionController.step, lookahead", "lookahead"),
+                      ("MotionController.step, scale", "scale"), ("Tracker.step", "tracker")):
+        print(f"  {name:<33} {us[key]:6.2f} us = {us[key] / plain:.2f}x")
+    figures.add(
+        "MotionController.step (tracker + limits + wheel speeds)",
+        f"{us['lookahead'] / plain:.1f}x the plain implementation in lookahead mode, "
+        f"{us['scale'] / plain:.1f}x in scale mode ({plain:.2f} us); "
+        f"Tracker.step alone {us['tracker'] / plain:.2f}x",
+    )
+
+
+def logging_line(figures: Figures, seconds: float = 20.0) -> None:
+    log = logging_overhead(seconds)
+    print(f"Logging overhead (lockstep, 100 Hz, {seconds:g} s, threaded RunLogWriter vs a null "
+          "sink, best of 3 each, taking turns)")
+    per_record = log["overhead_us"] / log["records"]
+    print(
+        f"  {log['null_us']:.0f} us/cycle without log, {log['log_us']:.0f} us/cycle with log: "
+        f"{log['overhead_us']:.0f} us per cycle ({log['records']:.1f} records, "
+        f"{per_record:.1f} us per record; target <= 50 us per cycle)"
+    )
+    figures.add(
+        "logging, bench/loop.py",
+        f"{log['overhead_us']:.0f} us per cycle for {log['records']:.1f} records "
+        f"(about {per_record:.0f} us per record)",
+    )
 
 
 def pty_run(emulator: EmbeddedEmulator, rate_hz: float, duration_s: float) -> LoopResult:
@@ -148,7 +215,7 @@ def main() -> int:
     print(f"Lockstep at {BAUD} baud (modelled wire delay), {args.lockstep_s:g} s virtual per rate")
     best = None
     for rate in RATES_LOCKSTEP:
-        result, wall = lockstep_run(rate, args.lockstep_s, None)
+        result, wall, _ = lockstep_run(rate, args.lockstep_s, None)
         t = result.timing
         print(
             f"  {rate:5d} Hz: misses {t.deadline_misses:4d}, round trip (virtual) "
@@ -187,16 +254,12 @@ def main() -> int:
         emulator.stop()
     print()
 
-    with tempfile.TemporaryDirectory() as tmp:
-        _, wall_null = lockstep_run(100, 20.0, None)
-        result, wall_log = lockstep_run(100, 20.0, Path(tmp) / "bench.mcap")
-    cycles = result.timing.cycles
-    print("Logging overhead (lockstep, 100 Hz, 20 s, threaded RunLogWriter vs a null sink)")
-    print(
-        f"  {wall_null / cycles * 1e6:.0f} us/cycle without log, {wall_log / cycles * 1e6:.0f} "
-        f"us/cycle with log: {(wall_log - wall_null) / cycles * 1e6:.0f} us per cycle "
-        "(8 to 9 records)"
-    )
+    figures = Figures("issue 15's table, this script's rows")
+    control_step_line(figures)
+    print()
+    logging_line(figures)
+    print()
+    figures.print()
     print(reference_line())
     return 0
 

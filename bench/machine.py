@@ -2,7 +2,9 @@
 pure-Python loop, so that figures from different machines (or a busy and a quiet one) compare.
 
 ``reference_s()`` is the best of 5 times of the same loop (integer and float arithmetic, a
-list, a dict, attribute access and calls: what the stack's Python does).
+list, a dict, attribute access and calls: what the stack's Python does). ``Figures`` collects a
+script's headline figures, each with the reference measured right after it (the machine is
+shared: its speed changes during a run), and prints them as one table at the end.
 """
 
 from __future__ import annotations
@@ -46,6 +48,24 @@ def reference_line() -> str:
         f"machine-speed reference: fixed pure-Python loop {reference_s() * 1e3:.1f} ms "
         "(bench/machine.py; smaller is a faster machine)"
     )
+
+
+class Figures:
+    """Headline figures, each printed beside the machine-speed reference taken just after it."""
+
+    def __init__(self, title: str) -> None:
+        self.title = title
+        self._rows: list[tuple[str, str, float]] = []
+
+    def add(self, name: str, value: str) -> None:
+        self._rows.append((name, value, reference_s(3)))
+
+    def print(self) -> None:
+        width = max((len(name) for name, _, _ in self._rows), default=0)
+        values = max((len(value) for _, value, _ in self._rows), default=0)
+        print(f"{self.title} (reference: bench/machine.py's loop, measured after each figure)")
+        for name, value, ref_s in self._rows:
+            print(f"  {name:<{width}}  {value:<{values}}  [reference {ref_s * 1e3:.1f} ms]")
 
 
 if __name__ == "__main__":

@@ -2,11 +2,12 @@
 2-worker Dask LocalCluster, and the scaling from 1 to 2 workers.
 
 Each run is ``amr_hil.campaign.runner.run_one`` (lockstep run + figures from its log) of the
-section 3.1 path with the default config (to its end: about 3.9 s of robot time). Every executor is warmed up
-first (each worker runs one run untimed: imports, first log), then ``--runs`` runs are timed
-from the first submission to the last result. The three executors take turns ``--repeat``
-times and the best rate of each is printed (the machine is shared: others' load only ever
-slows a rate down). The machine-speed reference (bench/machine.py) is printed before and after.
+section 3.1 path with the default config (to its end: about 3.9 s of robot time). Every
+executor is warmed up first (each worker runs one run untimed: imports, first log), then
+``--runs`` runs are timed from the first submission to the last result. The three executors
+take turns ``--repeat`` times and the best rate of each is printed (the machine is shared:
+others' load only ever slows a rate down). The machine-speed reference (bench/machine.py) is
+printed before and after.
 
 Run: ``.venv/bin/python bench/sweep.py [--runs 8] [--repeat 3]``
 """
