@@ -636,6 +636,12 @@ def wait_stopped(
         still = still + 1 if moved <= SETTLE_COUNTS else 0
 
 
+_WATCHDOG_EXPIRED = int(BoardFlag.WATCHDOG_EXPIRED)
+_RESET = int(BoardFlag.RESET)
+_FAULT_BITS = int(Status.COMMAND_ERROR | Status.MOTOR_OFF)
+"""Plain ints: ``int & IntFlag`` runs enum's Python ``__and__`` (three per reading, each cycle)."""
+
+
 def reading_fault(
     reading: EncoderReading, settings: BoardSettings, name: str = "board"
 ) -> BoardError | None:
@@ -647,7 +653,7 @@ def reading_fault(
     position error with the motor still on (bit 5 alone, after LPEI) is no fault: the chip
     keeps driving. The error carries ``reading``."""
     flags = reading.board_flags
-    if flags & BoardFlag.WATCHDOG_EXPIRED:
+    if flags & _WATCHDOG_EXPIRED:
         return BoardError(
             f"{name}: the board watchdog expired (flags {describe_flags(flags)}): no motion "
             f"command for {settings.watchdog_s:g} s, so it stopped the wheels and turned the "
@@ -656,7 +662,7 @@ def reading_fault(
             flags=flags,
             reading=reading,
         )
-    if flags & BoardFlag.RESET:
+    if flags & _RESET:
         return BoardError(
             f"{name}: the board was reset unexpectedly (flags {describe_flags(flags)}; power dip "
             "or brown-out?) and the chips lost their set-up; check the supply and start again "
@@ -682,6 +688,8 @@ def reading_fault(
 
 def _status_fault(status: int, position_error_limit: int) -> str | None:
     """What an LM629 status byte says went wrong with a wheel the host drives, or None."""
+    if not status & _FAULT_BITS:
+        return None
     if status & Status.COMMAND_ERROR:
         return (
             "LM629 flagged a command error: a command or its data were rejected; start again "

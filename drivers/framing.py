@@ -65,6 +65,20 @@ class Frame:
                 result=Result.BAD_LENGTH,
             )
 
+    @classmethod
+    def of_bytes(cls, seq: int, addr: int, op: int, payload: bytes) -> Frame:
+        """A frame whose SEQ, ADDR and OP are bytes (0..255 by construction: read off the wire,
+        or echoed from a checked frame) and whose payload is ``bytes``: only the payload's
+        length is checked, ``__post_init__``'s other checks would find nothing."""
+        if len(payload) > MAX_PAYLOAD:
+            raise ProtocolError(
+                f"frame payload of {len(payload)} bytes exceeds the {MAX_PAYLOAD}-byte limit",
+                result=Result.BAD_LENGTH,
+            )
+        frame = object.__new__(cls)
+        frame.__dict__.update(seq=seq, addr=addr, op=op, payload=payload)
+        return frame
+
     @property
     def is_reply(self) -> bool:
         return bool(self.addr & REPLY_BIT)
@@ -230,7 +244,7 @@ class FrameDecoder:
                 self._garbage += 1
                 self._drop(1)
                 continue
-            frames.append(Frame(body[1], body[2], body[3], body[4:]))
+            frames.append(Frame.of_bytes(body[1], body[2], body[3], body[4:]))
             self._frames += 1
             self._drop(total)
         return frames

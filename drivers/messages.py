@@ -150,28 +150,49 @@ def _field_names(cls: type) -> tuple[str, ...]:
     return tuple(f.name for f in dataclasses.fields(cls))
 
 
+@functools.cache
+def _field_ranges(cls: type) -> tuple[tuple[str, int, int], ...]:
+    """(field, lo, hi) of each field of a ``_Packed`` class, from its struct code."""
+    codes = cls.FORMAT[1:]  # type: ignore[attr-defined]
+    return tuple(
+        (name, *_RANGES[code]) for name, code in zip(_field_names(cls), codes, strict=True)
+    )
+
+
 @dataclass(frozen=True)
 class _Packed:
     """A request or reply whose fields travel in order as ``FORMAT`` (big-endian struct codes).
 
     Each field is range-checked by its code (B u8, H u16, I u32, i i32): out of range is a
-    ProtocolError (BAD_VALUE), never a wrap. A subclass with no fields has no data.
+    ProtocolError (BAD_VALUE), never a wrap. A subclass with no fields has no data. Checked
+    once: a message the program builds in ``__post_init__`` (its codes' ranges, then the
+    subclass's ``_check_values``); one decoded from bytes (``from_payload``) only by
+    ``_check_values``, as ``struct`` already bounds each field by its code.
     """
 
     NAME: ClassVar[str] = ""
     FORMAT: ClassVar[str] = ">"
 
     def __post_init__(self) -> None:
-        for name, code in zip(_field_names(type(self)), self.FORMAT[1:], strict=True):
-            lo, hi = _RANGES[code]
-            _check_range(f"{self.NAME} {name}", getattr(self, name), lo, hi)
+        for name, lo, hi in _field_ranges(type(self)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+                _check_range(f"{self.NAME} {name}", value, lo, hi)
+        self._check_values()
+
+    def _check_values(self) -> None:
+        """A subclass's rules beyond its fields' codes (ProtocolError); none by default."""
 
     def payload(self) -> bytes:
         return struct.pack(self.FORMAT, *(getattr(self, n) for n in _field_names(type(self))))
 
     @classmethod
     def from_payload(cls, payload: bytes) -> Self:
-        return cls(*_unpack(cls.FORMAT, payload, cls.NAME))
+        values = _unpack(cls.FORMAT, payload, cls.NAME)
+        message = object.__new__(cls)
+        message.__dict__.update(zip(_field_names(cls), values, strict=True))
+        message._check_values()
+        return message
 
 
 @dataclass(frozen=True)
@@ -206,8 +227,7 @@ class CycleRequest(_Packed):
     velocity0_word: int
     velocity1_word: int
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
+    def _check_values(self) -> None:
         for name in ("velocity0_word", "velocity1_word"):
             _check_range(
                 f"CYCLE {name}", getattr(self, name), -VELOCITY_MAX, VELOCITY_MAX
@@ -473,7 +493,7 @@ def reply_payload(reply: Reply) -> bytes:
 
 def reply_frame(request: Frame, reply: Reply) -> Frame:
     """Board side: the reply frame to ``request`` (SEQ and OP echoed, ADDR bit 7 set)."""
-    return Frame(request.seq, request.addr | REPLY_BIT, request.op, reply_payload(reply))
+    return Frame.of_bytes(request.seq, request.addr | REPLY_BIT, request.op, reply_payload(reply))
 
 
 def encode_reply(request: Frame, reply: Reply) -> bytes:

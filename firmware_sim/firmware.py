@@ -362,7 +362,9 @@ class BoardFirmware:
                 self._damage_crc()
                 self._rx_drop(1)
                 continue
-            frame = Frame(rx[2], rx[3], rx[4], bytes(rx[HEADER_SIZE : HEADER_SIZE + length]))
+            frame = Frame.of_bytes(
+                rx[2], rx[3], rx[4], bytes(rx[HEADER_SIZE : HEADER_SIZE + length])
+            )
             self._rx_drop(total)
             reply = self._handle(frame)
             if reply is not None:
