@@ -121,7 +121,7 @@ def lockstep_run(
         )
         with board:
             board.configure()
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             if log_file is None:
                 result = run_loop(board, lockstep.clock, config, duration_s, NullSink())
             else:
@@ -131,26 +131,36 @@ def lockstep_run(
                     result = run_loop(board, lockstep.clock, config, duration_s, writer)
                 records = writer.written
             wall = time.perf_counter() - start
+            LAST_CPU_S[0] = time.process_time() - start_cpu
     return result, wall, records
+
+
+LAST_CPU_S = [0.0]
+"""CPU seconds (both threads) of the last ``lockstep_run``."""
 
 
 def logging_overhead(seconds: float = 20.0, repeat: int = 3) -> dict[str, float]:
     """Host time per cycle of a lockstep run at 100 Hz with the threaded ``RunLogWriter`` and
     with ``NullSink``, the two taking turns ``repeat`` times (best of each; the machine is
-    shared); ``overhead_us`` their difference, ``records`` the records per cycle."""
-    best_null = best_log = math.inf
+    shared); ``overhead_us`` their difference, ``cpu_overhead_us`` that of the CPU time of both
+    threads (the writer's own work, without the wait for the GIL), ``records`` the records per
+    cycle."""
+    best_null = best_log = cpu_null = cpu_log = math.inf
     records = 0.0
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(repeat):
             result, wall, _ = lockstep_run(100, seconds, None)
             best_null = min(best_null, wall / result.timing.cycles)
+            cpu_null = min(cpu_null, LAST_CPU_S[0] / result.timing.cycles)
             result, wall, written = lockstep_run(100, seconds, Path(tmp) / f"bench{i}.mcap")
             best_log = min(best_log, wall / result.timing.cycles)
+            cpu_log = min(cpu_log, LAST_CPU_S[0] / result.timing.cycles)
             records = written / result.timing.cycles
     return {
         "null_us": best_null * 1e6,
         "log_us": best_log * 1e6,
         "overhead_us": (best_log - best_null) * 1e6,
+        "cpu_overhead_us": (cpu_log - cpu_null) * 1e6,
         "records": records,
     }
 
@@ -182,7 +192,8 @@ def logging_line(figures: Figures, seconds: float = 20.0) -> None:
     print(
         f"  {log['null_us']:.0f} us/cycle without log, {log['log_us']:.0f} us/cycle with log: "
         f"{log['overhead_us']:.0f} us per cycle ({log['records']:.1f} records, "
-        f"{per_record:.1f} us per record; target <= 50 us per cycle)"
+        f"{per_record:.1f} us per record; target <= 50 us per cycle); CPU of both threads: "
+        f"{log['cpu_overhead_us']:.0f} us per cycle more"
     )
     figures.add(
         "logging, bench/loop.py",

@@ -149,6 +149,11 @@ class FrameDecoder:
         )
 
     @property
+    def crc_errors(self) -> int:
+        """``stats.crc_errors`` without the snapshot (the link asks several times a request)."""
+        return self._crc_errors
+
+    @property
     def pending(self) -> int:
         """Bytes held: the start of a frame not yet complete."""
         return len(self._buf)

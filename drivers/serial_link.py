@@ -154,7 +154,7 @@ class SerialLink(Link):
         self._stats.bytes_sent += len(data)
 
     def _receive(self, deadline_s: float) -> list[Frame]:
-        damaged = self.decoder.stats.crc_errors
+        damaged = self.decoder.crc_errors
         while True:
             try:
                 before_s = self._clock()
@@ -176,7 +176,7 @@ class SerialLink(Link):
                 return frames
             if now_s >= deadline_s:
                 return []
-            if self.decoder.stats.crc_errors != damaged and not self.decoder.pending:
+            if self.decoder.crc_errors != damaged and not self.decoder.pending:
                 return []  # damaged, and no frame still coming in behind it
 
     def _read(self, waiting: int, left_s: float) -> bytes:
@@ -195,7 +195,7 @@ class SerialLink(Link):
             self.port.timeout = poll_s
 
     def _damaged(self) -> int:
-        return self.decoder.stats.crc_errors
+        return self.decoder.crc_errors
 
     def _extra_stats(self, stats: LinkStats) -> LinkStats:
         dec = self.decoder.stats
