@@ -173,10 +173,16 @@ class LockstepBoard:
             while True:
                 t_request = self._requests[0][0] if self._requests else None
                 t_firmware = self.firmware.next_event_s()
-                candidates = [t for t in (t_request, t_firmware) if t is not None and t <= t_s]
-                if not candidates:
+                # The earlier of the two due by t_s (the request on a tie), not before the board.
+                t_event = t_request if t_request is not None and t_request <= t_s else None
+                if t_firmware is not None and t_firmware <= t_s and (
+                    t_event is None or t_firmware < t_event
+                ):
+                    t_event = t_firmware
+                if t_event is None:
                     break
-                t_event = max(min(candidates), self._board_s)
+                if t_event < self._board_s:
+                    t_event = self._board_s
                 self._run_to(t_event)
                 if t_request is not None and t_request <= t_event:
                     self._deliver(*self._requests.popleft()[1:], t_event)
