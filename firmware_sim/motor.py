@@ -32,6 +32,7 @@ Use::
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -63,21 +64,29 @@ class DiscreteMotor:
 
     @classmethod
     def build(cls, motor: MotorParams, dt_s: float) -> DiscreteMotor:
-        r, ind = motor.armature_resistance, motor.armature_inductance
-        j = motor.rotor_inertia + motor.load_inertia
-        m = np.zeros((5, 5))
-        m[0, 0] = -r / ind
-        m[0, 1] = -motor.back_emf_constant / ind
-        m[1, 0] = motor.torque_constant / j
-        m[1, 1] = -motor.viscous_friction / j
-        m[2, 1] = 1.0
-        m[0, 3] = 1.0 / ind
-        m[1, 4] = 1.0 / j
-        e = expm(m * dt_s)
-        ad = tuple(tuple(float(e[row, col]) for col in range(3)) for row in range(3))
-        bd = tuple(tuple(float(e[row, col]) for col in (3, 4)) for row in range(3))
-        stuck_a = math.exp(-r * dt_s / ind)
-        return cls(dt_s, ad, bd, stuck_a, (1.0 - stuck_a) / r, m)
+        """The discretisation of ``motor`` for ``dt_s``, computed once per (motor, step): every
+        world of a test run or a sweep with the same motor shares it (it is immutable)."""
+        return _discretise(motor, dt_s)
+
+
+@functools.lru_cache(maxsize=64)
+def _discretise(motor: MotorParams, dt_s: float) -> DiscreteMotor:
+    r, ind = motor.armature_resistance, motor.armature_inductance
+    j = motor.rotor_inertia + motor.load_inertia
+    m = np.zeros((5, 5))
+    m[0, 0] = -r / ind
+    m[0, 1] = -motor.back_emf_constant / ind
+    m[1, 0] = motor.torque_constant / j
+    m[1, 1] = -motor.viscous_friction / j
+    m[2, 1] = 1.0
+    m[0, 3] = 1.0 / ind
+    m[1, 4] = 1.0 / j
+    e = expm(m * dt_s)
+    ad = tuple(tuple(float(e[row, col]) for col in range(3)) for row in range(3))
+    bd = tuple(tuple(float(e[row, col]) for col in (3, 4)) for row in range(3))
+    stuck_a = math.exp(-r * dt_s / ind)
+    m.setflags(write=False)  # shared by every axis built from the cache
+    return DiscreteMotor(dt_s, ad, bd, stuck_a, (1.0 - stuck_a) / r, m)
 
 
 class Dme60Axis:
