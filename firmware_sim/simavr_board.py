@@ -30,16 +30,14 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
-import re
 import shutil
 import subprocess
-import threading
 from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar
 
 from amr_hil_drivers.framing import Frame, FrameDecoder
 from amr_hil_firmware_sim.errors import EmulatorError
+from amr_hil_firmware_sim.registry import BoardRegistry
 from amr_hil_firmware_sim.urlhandler import install_url_handler
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -50,7 +48,6 @@ LM629_CLOCK_HZ = 8_000_000
 _RULES = 13
 _NEVER = 2**31 - 1
 """avrsim_counters.min_interval_cycles of a rule never exercised (INT32_MAX)."""
-_NAME = re.compile(r"[A-Za-z0-9._-]+")
 
 
 class SimavrError(EmulatorError):
@@ -252,9 +249,6 @@ def receiver_range(u2x: int, data_bits: int = 8) -> tuple[float, float]:
 class SimavrBoard:
     """The AVR firmware in simavr (a context manager; ``close`` frees the simulator)."""
 
-    _registry: ClassVar[dict[str, SimavrBoard]] = {}
-    _registry_lock: ClassVar[threading.Lock] = threading.Lock()
-
     def __init__(
         self,
         paths: FirmwarePaths,
@@ -293,30 +287,17 @@ class SimavrBoard:
     def register(self, name: str) -> SimavrBoard:
         """Make this board the serial port ``simavr://NAME``; returns self."""
         install_url_handler()
-        if not isinstance(name, str) or not _NAME.fullmatch(name):
-            raise SimavrError(f"simavr board name {name!r}: use letters, digits, '.', '-', '_'")
-        with self._registry_lock:
-            other = self._registry.get(name)
-            if other is not None and other is not self:
-                raise SimavrError(f"simavr board name {name!r} is already registered")
-            self._registry[name] = self
-            self.name = name
+        BOARDS.add(name, self)
+        self.name = name
         return self
 
     def unregister(self) -> None:
-        with self._registry_lock:
-            if self.name is not None and self._registry.get(self.name) is self:
-                del self._registry[self.name]
-            self.name = None
+        BOARDS.remove(self.name, self)
+        self.name = None
 
     @classmethod
     def lookup(cls, name: str) -> SimavrBoard:
-        with cls._registry_lock:
-            board = cls._registry.get(name)
-            known = ", ".join(sorted(cls._registry)) or "none"
-        if board is None:
-            raise SimavrError(f"no simavr board registered as {name!r} (registered: {known})")
-        return board
+        return BOARDS.lookup(name)
 
     def __enter__(self) -> SimavrBoard:
         return self
@@ -514,3 +495,7 @@ class SimavrBoard:
         if value < 0:
             raise SimavrError(f"data address 0x{address:04X} is outside the ATmega2560's")
         return value
+
+
+BOARDS: BoardRegistry[SimavrBoard] = BoardRegistry("simavr board", SimavrError)
+"""The boards ``simavr://NAME`` opens (``SimavrBoard.register``)."""
