@@ -105,7 +105,7 @@ typedef struct amr_fw {
     /* receiver (docs/protocol.md section 4): a partial frame starting with SYNC */
     uint8_t rx[AMR_MAX_FRAME];
     uint32_t rx_us[AMR_MAX_FRAME]; /* when each held byte arrived: each candidate is timed from
-                                      its own SYNC (drivers.protocol.FrameDecoder rules) */
+                                      its own SYNC (amr_hil_drivers.framing.FrameDecoder rules) */
     uint8_t rx_len;
     uint8_t scan_reported; /* the current scan has reported its one damaged frame */
     uint8_t scan_answers;  /* the current scan answers damage (not after a frame timeout) */
