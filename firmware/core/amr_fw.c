@@ -404,8 +404,8 @@ void amr_fw_ignore_frame(amr_fw *fw)
 /* ---- receiver (section 4) and damaged frames (section 5) --------------------------------------
  *
  * The algorithm of amr_hil_drivers.framing.FrameDecoder, one byte at a time: the buffer holds a
- * partial frame that starts with SYNC; an oversized LEN or a CRC mismatch drops the SYNC byte only and
- * scans again, so a frame that starts inside a damaged one is still found. Each held byte keeps
+ * partial frame that starts with SYNC; an oversized LEN or a CRC mismatch drops the SYNC byte
+ * only and scans again, so a frame that starts inside a damaged one is still found. Each held byte keeps
  * its arrival time and each candidate is timed from its own SYNC: a partial frame whose SYNC
  * arrived more than the frame timeout ago loses that SYNC, and so does every candidate behind it
  * that is as old. A scan runs when a byte arrives and when a partial frame times out; only the
