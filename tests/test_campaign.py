@@ -206,7 +206,10 @@ def test_resume_runs_only_what_the_table_lacks(
 
 @pytest.mark.slow
 def test_ctrl_c_keeps_the_finished_runs_and_resume_does_the_rest(tmp_path: Path) -> None:
-    spec = write_spec(tmp_path, speeds="[0.5, 0.6, 0.7]")  # 6 runs
+    # 20 runs: a run of the short path takes ~0.2 s, so the sweep is still busy when the first
+    # row appears and the signal comes (with 6 runs it once finished all of them first).
+    speeds = ", ".join(f"{0.5 + 0.03 * i:.2f}" for i in range(10))
+    spec = write_spec(tmp_path, speeds=f"[{speeds}]")
     out = tmp_path / "out"
     command = [sys.executable, "-m", "amr_hil", "sweep", str(spec), "--out", str(out),
                "--workers", "1", "--no-progress"]  # fmt: skip
@@ -221,10 +224,10 @@ def test_ctrl_c_keeps_the_finished_runs_and_resume_does_the_rest(tmp_path: Path)
     assert sweep.returncode == 130, stderr
     assert "interrupted" in stdout and "Traceback" not in stderr
     kept = rows(table)
-    assert 1 <= len(kept) < 6 and all(r["error"] == "" for r in kept)
+    assert 1 <= len(kept) < 20 and all(r["error"] == "" for r in kept)
     assert main(["sweep", str(spec), "--out", str(out), "--resume", "--workers", "2",
                  "--no-progress"]) == 0  # fmt: skip
-    assert [r["run"] for r in rows(table)] == [str(i) for i in range(6)]
+    assert [r["run"] for r in rows(table)] == [str(i) for i in range(20)]
 
 
 @pytest.mark.slow
