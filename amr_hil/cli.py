@@ -41,14 +41,18 @@ COMMANDS: dict[str, str] = {
     "summarize": "the replay summary of many run logs as one table, in parallel",
 }
 
-SINGLE_BLAS_THREAD = frozenset({"run", "check", "emulate", "sweep"})
-"""Commands that run the emulated board or the loop: OpenBLAS (numpy, scipy) gets one thread
-unless the environment says otherwise. The stack's matrices are 5 x 5 at most, and after each
-BLAS call the idle worker threads spin on the other core, which the emulator and the log writer
-need (``bench/emulator.py`` measured CPU time at twice the wall time for a short lockstep run
-without this). OpenBLAS reads the variable when numpy loads, so it is set before the command's
-module is imported; a sweep's workers (forked or spawned) inherit it: a lockstep run of the 3.1
-path took 0.35-0.53 s in a worker with OpenBLAS's threads, 0.21-0.24 s with one."""
+SINGLE_BLAS_THREAD = frozenset(
+    {"run", "check", "emulate", "sweep", "identify", "calibrate", "tune", "summarize"}
+)
+"""Commands that run the emulated board, the loop, the motor model or parallel workers: OpenBLAS
+(numpy, scipy) gets one thread unless the environment says otherwise. The stack's matrices are
+5 x 5 at most, and after each BLAS call the idle worker threads spin on the other core, which the
+emulator and the log writer need (``bench/emulator.py`` measured CPU time at twice the wall time
+for a short lockstep run without this). OpenBLAS reads the variable when numpy loads, so it is
+set before the command's module is imported; a sweep's workers (forked or spawned) inherit it: a
+lockstep run of the 3.1 path took 0.35-0.53 s in a worker with OpenBLAS's threads, 0.21-0.24 s
+with one; `identify --lockstep` took the same 13 s of wall time either way but 25.6 s of CPU
+with the threads, 13.4 s with one."""
 
 
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:

@@ -101,6 +101,8 @@ def test_commands_on_the_emulated_board_get_one_blas_thread() -> None:
     )
     assert _fresh(code.format("emulate")) == "1"
     assert _fresh(code.format("sweep")) == "1"
+    assert _fresh(code.format("identify")) == "1"
+    assert _fresh(code.format("summarize")) == "1"
     assert _fresh(code.format("replay")) == "None"
 
 
