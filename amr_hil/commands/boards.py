@@ -308,15 +308,3 @@ def failed_drive(
         return StopReason.BOARD_ERROR.exit_status
     print(f"{prefix}link lost: {err}", file=sys.stderr)
     return StopReason.LINK_FAULT.exit_status
-
-
-def emit_overlay(text: str, out: Path | None) -> None:
-    """A command's config overlay: written to ``out`` (said on stdout), else printed."""
-    if out is None:
-        print(text, end="")
-        return
-    try:
-        out.write_text(text)
-    except OSError as err:
-        raise AmrHilError(f"--out {out}: cannot be written ({err.strerror})") from None
-    print(f"overlay written to {out}")

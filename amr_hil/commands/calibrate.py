@@ -27,10 +27,10 @@ from amr_hil.commands.boards import (
     DRIVE_FAILURES,
     Interrupted,
     add_board_arguments,
-    emit_overlay,
     failed_drive,
     open_board,
 )
+from amr_hil.commands.overlay import emit_overlay
 from amr_hil.config import Config
 from amr_hil.errors import AmrHilError
 from amr_hil.identify import toml_text

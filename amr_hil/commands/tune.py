@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from amr_hil.cli import config_from_args
-from amr_hil.commands.boards import emit_overlay
+from amr_hil.commands.overlay import emit_overlay
 from amr_hil.config import Config, Lm629Config
 from amr_hil.errors import AmrHilError, ConfigError
 from amr_hil.identify import toml_text
